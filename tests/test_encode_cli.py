@@ -1,0 +1,71 @@
+"""The encode CLI and the demo objects."""
+
+import json
+
+import numpy as np
+import pytest
+
+from zebrajax import demo, encode, encoding
+
+
+def test_demo_objects_are_valid_and_asymmetric():
+    for obj_id in demo.DEMO_NAMES:
+        m = demo.demo_mesh(obj_id)
+        assert m.vertex_colors is not None and len(np.unique(m.vertex_colors, axis=0)) >= 3
+        c = m.vertices - m.vertices.mean(0)
+        evals = np.linalg.eigvalsh(c.T @ c / len(c))
+        # Distinct principal moments: no rotational symmetry about a principal axis.
+        assert np.min(np.diff(evals)) / evals.max() > 0.02
+        np.testing.assert_allclose(0.5 * (m.vertices.min(0) + m.vertices.max(0)), 0, atol=1e-9)
+
+
+def test_write_models_info(tmp_path):
+    demo.write_models(tmp_path, obj_ids=(2,))
+    info = json.loads((tmp_path / "models_info.json").read_text())["2"]
+    m = demo.demo_mesh(2)
+    v = m.vertices
+    # Brute force over all vertex pairs, in row chunks.
+    brute = max(np.sqrt(((v[i:i + 500, None] - v[None]) ** 2).sum(-1).max())
+                for i in range(0, len(v), 500))
+    assert info["diameter"] == pytest.approx(brute, abs=1e-3)
+    assert info["size_x"] == pytest.approx(np.ptp(m.vertices[:, 0]))
+
+
+def test_cli_encodes_skips_and_forces(tmp_path, capsys):
+    models = tmp_path / "models"
+    demo.write_models(models, obj_ids=(1, 3))
+    out = tmp_path / "codes"
+    assert encode.main(["--models", str(models), "--out", str(out), "--bits", "8"]) == 0
+    first = capsys.readouterr().out
+    assert "obj   1:" in first and "2^8 groups" in first
+    enc = encoding.load(out / "obj_000001.npz")
+    assert enc.bits == 8 and enc.vertices.shape[0] > 256
+    mtime = (out / "obj_000001.npz").stat().st_mtime_ns
+    assert encode.main(["--models", str(models), "--out", str(out), "--bits", "8"]) == 0
+    assert "skipped" in capsys.readouterr().out
+    assert (out / "obj_000001.npz").stat().st_mtime_ns == mtime
+    # Other settings on an existing file: an error naming it, unless --force.
+    assert encode.main(["--models", str(models), "--out", str(out), "--bits", "6"]) == 2
+    assert "obj_000001.npz" in capsys.readouterr().err
+    assert encode.main(["--models", str(models), "--out", str(out), "--bits", "6", "--force",
+                        "--objects", "3"]) == 0
+    assert encoding.load(out / "obj_000003.npz").bits == 6
+
+
+def test_cli_errors(tmp_path, capsys):
+    assert encode.main(["--models", str(tmp_path / "nope"), "--out", str(tmp_path)]) == 2
+    assert "models folder not found" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert encode.main(["--models", str(tmp_path / "empty"), "--out", str(tmp_path)]) == 2
+    assert "no obj_XXXXXX.ply" in capsys.readouterr().err
+
+
+def test_cli_on_real_lmo(lmo_root, tmp_path, capsys):
+    out = tmp_path / "codes"
+    rc = encode.main(["--models", str(lmo_root / "models"), "--out", str(out), "--bits", "10",
+                      "--objects", "1,9"])
+    assert rc == 0
+    assert sorted(p.name for p in out.iterdir()) == ["obj_000001.npz", "obj_000009.npz"]
+    assert encode.main(["--models", str(lmo_root / "models"), "--out", str(out),
+                        "--objects", "2"]) == 2
+    assert "no model for obj ids [2]" in capsys.readouterr().err
