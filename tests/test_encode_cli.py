@@ -20,9 +20,9 @@ def test_demo_objects_are_valid_and_asymmetric():
 
 
 def test_write_models_info(tmp_path):
-    demo.write_models(tmp_path, obj_ids=(2,))
-    info = json.loads((tmp_path / "models_info.json").read_text())["2"]
-    m = demo.demo_mesh(2)
+    demo.write_models(tmp_path, obj_ids=(3,))
+    info = json.loads((tmp_path / "models_info.json").read_text())["3"]
+    m = demo.demo_mesh(3)
     v = m.vertices
     # Brute force over all vertex pairs, in row chunks.
     brute = max(np.sqrt(((v[i:i + 500, None] - v[None]) ** 2).sum(-1).max())
