@@ -1,0 +1,454 @@
+"""Synthetic BOP training data from CAD models: ``python -m zebrajax.synthesize``.
+
+    python -m zebrajax.synthesize --models BOP/lmo/models --out synth/lmo --images 2000
+    python -m zebrajax.synthesize --demo --out synth/demo --images 200     # built-in objects
+
+Writes a complete BOP dataset root: ``OUT/models/`` (a copy of the meshes + models_info.json),
+``OUT/camera.json`` and ``OUT/{split}/{scene_id:06d}/`` with ``rgb/`` (jpg or png),
+``depth/`` (16-bit png, ``depth_scale`` 0.1 mm), ``mask/``, ``mask_visib/``, ``scene_gt.json``,
+``scene_camera.json`` and ``scene_gt_info.json`` (computed as the BOP toolkit does, see
+:class:`zebrajax.render.SceneAnnotator`).  It is ready for ``zebrajax.render_labels`` and training.
+
+Each image shows several objects of the folder, close together so that they occlude each other,
+with uniformly random rotations (the whole view sphere) at distances where their image size is
+realistic, random lights (intensity, colour, direction), the meshes' vertex colours or textures
+(a random grey-ish tint when a model has neither), a random background (procedural textures; the
+sample images of scikit-image when it is installed; or ``--backgrounds DIR``) and photometric
+noise.  Image ``i`` depends only on (seed, i), so a run is deterministic and resumable: images
+already in a scene's ``scene_gt.json`` are kept, the JSON files are rewritten atomically every
+``--flush`` images.  Objects with few visible pixels stay, marked by their ``visib_fract``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing
+import os
+import shutil
+import sys
+
+import numpy as np
+
+from zebrajax import bop
+
+DEPTH_SCALE = 0.1  # mm per depth-PNG unit, as YCB-V and T-LESS
+_WORKER: dict = {}  # per worker process: renderers, models, background images
+
+
+@dataclasses.dataclass(frozen=True)
+class SynthConfig:
+    """How scenes are drawn (all lengths in mm, sizes in px)."""
+
+    width: int = 640
+    height: int = 480
+    K: tuple = (572.4114, 0.0, 325.2611, 0.0, 573.57043, 242.04899, 0.0, 0.0, 1.0)  # LM-O
+    min_objects: int = 3
+    max_objects: int = 6
+    min_size: float = 0.2  # object diameter in the image / min(width, height)
+    max_size: float = 0.55
+    spread: float = 0.15  # std of object centres around the scene centre / image size
+    rgb_format: str = "jpg"
+    jpg_quality: int = 95
+    images_per_scene: int = 1000
+    background_dir: str = ""
+
+
+# --------------------------------------------------------------------------------------------
+# Backgrounds and noise.
+# --------------------------------------------------------------------------------------------
+
+
+def _value_noise(rng, h, w, octaves=4) -> np.ndarray:
+    import cv2
+
+    out = np.zeros((h, w, 3), np.float32)
+    amp, total = 1.0, 0.0
+    for o in range(octaves):
+        cells = 2 ** (o + 2)
+        grid = rng.random((cells, cells, 3)).astype(np.float32)
+        out += amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
+        total += amp
+        amp *= 0.5
+    return np.clip(out / total, 0, 1)
+
+
+def procedural_background(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    """(H, W, 3) uint8: one of gradient, value noise, clutter of shapes, stripes/checker."""
+    import cv2
+
+    kind = rng.integers(4)
+    base = rng.random(3)
+    if kind == 0:  # linear gradient between two colours
+        a, b = rng.random(3), rng.random(3)
+        ang = rng.uniform(0, 2 * np.pi)
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        s = (np.cos(ang) * xx / w + np.sin(ang) * yy / h)
+        s = (s - s.min()) / max(np.ptp(s), 1e-6)
+        img = a[None, None] * (1 - s[..., None]) + b[None, None] * s[..., None]
+    elif kind == 1:  # coloured value noise
+        img = 0.5 * base[None, None] + 0.5 * _value_noise(rng, h, w)
+    elif kind == 2:  # clutter of random rectangles and circles
+        img = np.tile(base[None, None], (h, w, 1)).astype(np.float32)
+        for _ in range(int(rng.integers(15, 60))):
+            col = tuple(float(c) for c in rng.random(3))
+            x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+            r = int(rng.integers(5, max(6, min(h, w) // 4)))
+            if rng.random() < 0.5:
+                cv2.circle(img, (x, y), r, col, -1)
+            else:
+                cv2.rectangle(img, (x - r, y - r // 2), (x + r, y + r // 2), col, -1)
+    else:  # stripes or a checkerboard
+        yy, xx = np.mgrid[0:h, 0:w]
+        period = int(rng.integers(8, 80))
+        if rng.random() < 0.5:
+            pattern = ((xx // period + yy // period) % 2).astype(np.float32)
+        else:
+            pattern = ((xx * np.cos(rng.uniform(0, np.pi)) + yy * np.sin(rng.uniform(0, np.pi)))
+                       // period % 2).astype(np.float32)
+        a, b = rng.random(3), rng.random(3)
+        img = a[None, None] * (1 - pattern[..., None]) + b[None, None] * pattern[..., None]
+    return (np.clip(img, 0, 1) * 255).astype(np.uint8)
+
+
+def _natural_images(background_dir: str) -> list[np.ndarray]:
+    """User images from a folder, else scikit-image's samples when it is installed, else []."""
+    import cv2
+
+    out = []
+    if background_dir:
+        if not os.path.isdir(background_dir):
+            raise FileNotFoundError(f"--backgrounds folder not found: {background_dir}")
+        for name in sorted(os.listdir(background_dir)):
+            if name.lower().endswith((".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")):
+                img = cv2.imread(os.path.join(background_dir, name), cv2.IMREAD_COLOR)
+                if img is not None:
+                    out.append(img[:, :, ::-1].copy())
+        if not out:
+            raise ValueError(f"--backgrounds folder has no readable images: {background_dir}")
+        return out
+    try:
+        from skimage import data as skdata
+    except ImportError:
+        return []
+    for name in ("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field"):
+        try:
+            img = np.asarray(getattr(skdata, name)())
+        except Exception:  # a sample may need a download in some versions: skip it
+            continue
+        if img.ndim == 3 and img.shape[2] >= 3:
+            out.append(img[:, :, :3].astype(np.uint8))
+    return out
+
+
+def random_background(rng, h, w, natural: list[np.ndarray]) -> np.ndarray:
+    """A procedural background, or (half the time when available) a random crop of a natural one."""
+    import cv2
+
+    if natural and rng.random() < 0.5:
+        img = natural[int(rng.integers(len(natural)))]
+        ih, iw = img.shape[:2]
+        scale = max(h / ih, w / iw) * rng.uniform(1.0, 2.0)
+        img = cv2.resize(img, (int(np.ceil(iw * scale)), int(np.ceil(ih * scale))))
+        y0 = int(rng.integers(0, img.shape[0] - h + 1))
+        x0 = int(rng.integers(0, img.shape[1] - w + 1))
+        out = img[y0:y0 + h, x0:x0 + w]
+        if rng.random() < 0.5:
+            out = out[:, ::-1]
+        return np.ascontiguousarray(out)
+    return procedural_background(rng, h, w)
+
+
+def photometric_noise(rng, img: np.ndarray) -> np.ndarray:
+    """Brightness/contrast jitter, optional slight blur, Gaussian sensor noise."""
+    import cv2
+
+    x = img.astype(np.float32)
+    x = (x - 128.0) * rng.uniform(0.8, 1.2) + 128.0 + rng.uniform(-20, 20)
+    if rng.random() < 0.3:
+        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.0))
+    x += rng.normal(0.0, rng.uniform(0.0, 6.0), x.shape)
+    return np.clip(x, 0, 255).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------------------------
+# Scenes.
+# --------------------------------------------------------------------------------------------
+
+
+def _random_rotation(rng) -> np.ndarray:
+    """Uniform on SO(3) (Shoemake's quaternion method)."""
+    u1, u2, u3 = rng.random(3)
+    q = np.array([np.sqrt(1 - u1) * np.sin(2 * np.pi * u2), np.sqrt(1 - u1) * np.cos(2 * np.pi * u2),
+                  np.sqrt(u1) * np.sin(2 * np.pi * u3), np.sqrt(u1) * np.cos(2 * np.pi * u3)])
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def sample_scene(rng, obj_ids: list[int], diameters: dict[int, float], cfg: SynthConfig):
+    """Objects and poses of one image: list of (obj_id, R (3, 3), t (3,) mm)."""
+    K = np.asarray(cfg.K, np.float64).reshape(3, 3)
+    n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
+    replace = n > len(obj_ids)
+    chosen = rng.choice(obj_ids, size=n, replace=replace)
+    f = 0.5 * (K[0, 0] + K[1, 1])
+    side = min(cfg.width, cfg.height)
+    cu = cfg.width * rng.uniform(0.35, 0.65)
+    cv = cfg.height * rng.uniform(0.35, 0.65)
+    out = []
+    for obj_id in chosen:
+        size = rng.uniform(cfg.min_size, cfg.max_size) * side  # px
+        z = f * diameters[int(obj_id)] / size
+        u = cu + rng.normal(0, cfg.spread) * cfg.width
+        v = cv + rng.normal(0, cfg.spread) * cfg.height
+        x = (u - K[0, 2]) * z / K[0, 0]
+        y = (v - K[1, 2]) * z / K[1, 1]
+        out.append((int(obj_id), _random_rotation(rng), np.array([x, y, z])))
+    return out
+
+
+def sample_lights(rng):
+    lights = []
+    for _ in range(int(rng.integers(1, 4))):
+        d = rng.normal(size=3)
+        d[2] = abs(d[2]) + 0.3  # travelling into the scene, away from the camera
+        tint = 1.0 - 0.35 * rng.random(3)
+        kind = "directional" if rng.random() < 0.6 else "point"
+        intensity = rng.uniform(1.5, 5.0) if kind == "directional" else rng.uniform(2e6, 8e6)
+        lights.append((kind, tint, intensity, d))
+    ambient = tuple(rng.uniform(0.1, 0.5) * (1.0 - 0.2 * rng.random(3)))
+    return lights, ambient
+
+
+def _init_worker(models_dir: str, obj_ids: list[int], cfg: SynthConfig, backend: str | None) -> None:
+    from zebrajax import meshes, render
+
+    _WORKER.clear()
+    rgb = render.Renderer(cfg.width, cfg.height, backend=backend, pixel_center="opencv")
+    ann = render.SceneAnnotator(cfg.width, cfg.height, backend=backend)
+    for obj_id in obj_ids:
+        path = bop.model_path(models_dir, obj_id)
+        m = meshes.load_mesh(path)
+        ann.add(obj_id, m.vertices, m.faces)
+        tex = _textured(path)
+        colors = m.vertex_colors
+        if tex is None and colors is None:
+            shade = np.random.default_rng(obj_id).uniform(90, 200, 3).astype(np.uint8)
+            colors = np.tile(shade, (m.num_vertices, 1))
+        rgb.add_color_model(obj_id, m.vertices, m.faces, colors, texture_mesh=tex)
+    _WORKER.update(rgb=rgb, ann=ann, cfg=cfg, natural=_natural_images(cfg.background_dir))
+
+
+def _textured(path: str):
+    """The trimesh of a model whose texture image is available, else None."""
+    import trimesh
+
+    try:
+        tm = trimesh.load(path, force="mesh", process=False)
+    except Exception:
+        return None
+    vis = getattr(tm, "visual", None)
+    if getattr(vis, "kind", None) == "texture" and getattr(vis.material, "image", None) is not None:
+        return tm
+    return None
+
+
+def synthesize_image(args) -> tuple[int, int, list, dict, list]:
+    """Render, annotate and write image ``index`` (a pure function of seed and index)."""
+    import cv2
+
+    from zebrajax import render
+
+    index, seed, scene, im_id, obj_ids, diameters = args
+    cfg: SynthConfig = _WORKER["cfg"]
+    rng = np.random.default_rng([seed, index])
+    K = np.asarray(cfg.K, np.float64).reshape(3, 3)
+    insts = sample_scene(rng, obj_ids, diameters, cfg)
+    lights, ambient = sample_lights(rng)
+    keys = [o for o, _, _ in insts]
+    poses = [render.pose_matrix(R, t) for _, R, t in insts]
+    color, depth = _WORKER["rgb"].render_rgb(keys, poses, K, lights, ambient)
+    bg = random_background(rng, cfg.height, cfg.width, _WORKER["natural"])
+    img = np.where((depth > 0)[..., None], color, bg)
+    img = photometric_noise(rng, img)
+    anns = _WORKER["ann"].annotate(keys, [R for _, R, _ in insts], [t for _, _, t in insts], K)
+
+    ext = ".jpg" if cfg.rgb_format == "jpg" else ".png"
+    params = [cv2.IMWRITE_JPEG_QUALITY, cfg.jpg_quality] if ext == ".jpg" else []
+    _imwrite(os.path.join(scene, "rgb", f"{im_id:06d}{ext}"), img[:, :, ::-1], params)
+    d16 = np.clip(np.round(depth / DEPTH_SCALE), 0, 65535).astype(np.uint16)
+    _imwrite(os.path.join(scene, "depth", f"{im_id:06d}.png"), d16)
+    for gt_id, a in enumerate(anns):
+        render.write_mask(bop.mask_path(scene, im_id, gt_id, False), a["mask"])
+        render.write_mask(bop.mask_path(scene, im_id, gt_id, True), a["mask_visib"])
+    gt = [{"cam_R_m2c": R.reshape(-1).tolist(), "cam_t_m2c": t.tolist(), "obj_id": o}
+          for o, R, t in insts]
+    cam = {"cam_K": K.reshape(-1).tolist(), "depth_scale": DEPTH_SCALE}
+    return index, im_id, gt, cam, [a["gt_info"] for a in anns]
+
+
+def _imwrite(path: str, img: np.ndarray, params=()) -> None:
+    import cv2
+
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    root, ext = os.path.splitext(path)
+    tmp = f"{root}.tmp{ext}"
+    if not cv2.imwrite(tmp, img, list(params)):
+        raise OSError(f"cannot write {tmp}")
+    os.replace(tmp, path)
+
+
+def _write_json(path: str, obj) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(tmp, path)
+
+
+def _copy_models(models_dir: str, out_models: str, obj_ids: list[int]) -> None:
+    os.makedirs(out_models, exist_ok=True)
+    for obj_id in obj_ids:
+        src = bop.model_path(models_dir, obj_id)
+        dst = bop.model_path(out_models, obj_id)
+        if os.path.abspath(src) != os.path.abspath(dst):
+            shutil.copyfile(src, dst)
+    info = bop.load_json(os.path.join(models_dir, "models_info.json"))
+    _write_json(os.path.join(out_models, "models_info.json"),
+                {str(k): info[str(k)] for k in obj_ids})
+
+
+def synthesize(models_dir: str | None, out: str, images: int, split: str = "train_pbr",
+               seed: int = 0, cfg: SynthConfig = SynthConfig(), objects=None, workers: int = 1,
+               backend: str | None = None, flush: int = 25, demo: bool = False,
+               progress: bool = True) -> dict:
+    """Write ``images`` synthetic images as a BOP split under ``out``; returns counts."""
+    from tqdm import tqdm
+
+    if demo:
+        from zebrajax import demo as demo_lib
+
+        models_dir = os.path.join(out, "models")
+        demo_lib.write_models(models_dir)
+    if not models_dir or not os.path.isdir(models_dir):
+        raise FileNotFoundError(f"models folder not found: {models_dir}")
+    info = bop.load_models_info(os.path.join(models_dir, "models_info.json"))
+    obj_ids = sorted(objects) if objects else sorted(info)
+    for o in obj_ids:
+        if o not in info:
+            raise ValueError(f"{os.path.join(models_dir, 'models_info.json')}: no entry for obj {o}")
+        if not os.path.isfile(bop.model_path(models_dir, o)):
+            raise FileNotFoundError(f"expected model not found: {bop.model_path(models_dir, o)}")
+    _copy_models(models_dir, os.path.join(out, "models"), obj_ids)
+    K = np.asarray(cfg.K).reshape(3, 3)
+    _write_json(os.path.join(out, "camera.json"), {
+        "cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1], "width": cfg.width,
+        "height": cfg.height, "depth_scale": DEPTH_SCALE})
+    diameters = {o: info[o].diameter for o in obj_ids}
+
+    # Existing scenes: keep what is written (resume).
+    scenes: dict[int, dict[str, dict]] = {}
+    tasks = []
+    for index in range(images):
+        scene_id, im_id = divmod(index, cfg.images_per_scene)
+        if scene_id not in scenes:
+            sdir = bop.scene_dir(out, split, scene_id)
+            files = {}
+            for name in ("scene_gt", "scene_camera", "scene_gt_info"):
+                p = os.path.join(sdir, f"{name}.json")
+                files[name] = bop.load_json(p) if os.path.isfile(p) else {}
+            scenes[scene_id] = files
+        if str(im_id) not in scenes[scene_id]["scene_gt_info"]:
+            tasks.append((index, seed, bop.scene_dir(out, split, scene_id), im_id, obj_ids, diameters))
+    stats = {"images": images, "skipped": images - len(tasks)}
+
+    def flush_all():
+        for scene_id, files in scenes.items():
+            sdir = bop.scene_dir(out, split, scene_id)
+            os.makedirs(sdir, exist_ok=True)
+            for name in ("scene_gt", "scene_camera", "scene_gt_info"):  # gt_info last: resume key
+                ordered = dict(sorted(files[name].items(), key=lambda kv: int(kv[0])))
+                _write_json(os.path.join(sdir, f"{name}.json"), ordered)
+
+    init = (models_dir, obj_ids, cfg, backend)
+    bar = tqdm(total=len(tasks), desc=f"synthesize {split}", unit="img", disable=not progress,
+               file=sys.stderr)
+    done = 0
+
+    def collect(result):
+        nonlocal done
+        index, im_id, gt, cam, gt_info = result
+        files = scenes[index // cfg.images_per_scene]
+        files["scene_gt"][str(im_id)] = gt
+        files["scene_camera"][str(im_id)] = cam
+        files["scene_gt_info"][str(im_id)] = gt_info
+        done += 1
+        bar.update()
+        if done % flush == 0:
+            flush_all()
+
+    try:
+        if workers <= 1:
+            _init_worker(*init)
+            for t in tasks:
+                collect(synthesize_image(t))
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            with ctx.Pool(workers, initializer=_init_worker, initargs=init) as pool:
+                for result in pool.imap_unordered(synthesize_image, tasks, chunksize=2):
+                    collect(result)
+    finally:
+        flush_all()  # also on Ctrl-C or an error: what was rendered is kept
+        bar.close()
+    return stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m zebrajax.synthesize",
+                                description=__doc__.split("\n\n")[0])
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--models", help="BOP models folder (obj_XXXXXX.ply + models_info.json, mm)")
+    src.add_argument("--demo", action="store_true", help="use the built-in demo objects")
+    p.add_argument("--out", required=True, help="output BOP dataset root")
+    p.add_argument("--images", type=int, required=True, help="number of images")
+    p.add_argument("--split", default="train_pbr")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--objects", default="", help="comma-separated obj ids (default: all)")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--K", default="", help="fx,fy,cx,cy (default: LM-O's)")
+    p.add_argument("--min-objects", type=int, default=3)
+    p.add_argument("--max-objects", type=int, default=6)
+    p.add_argument("--images-per-scene", type=int, default=1000)
+    p.add_argument("--rgb-format", choices=["jpg", "png"], default="jpg")
+    p.add_argument("--backgrounds", default="", help="folder of background images")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--backend", default=None, choices=["egl", "osmesa"])
+    args = p.parse_args(argv)
+    kw = {}
+    if args.K:
+        fx, fy, cx, cy = (float(x) for x in args.K.split(","))
+        kw["K"] = (fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
+    elif (args.width, args.height) != (640, 480):
+        f = 572.4114 * args.width / 640
+        kw["K"] = (f, 0.0, args.width / 2, 0.0, f, args.height / 2, 0.0, 0.0, 1.0)
+    cfg = SynthConfig(width=args.width, height=args.height, min_objects=args.min_objects,
+                      max_objects=args.max_objects, images_per_scene=args.images_per_scene,
+                      rgb_format=args.rgb_format, background_dir=args.backgrounds, **kw)
+    objects = {int(x) for x in args.objects.split(",") if x.strip()} or None
+    try:
+        stats = synthesize(args.models, args.out, args.images, args.split, args.seed, cfg, objects,
+                           args.workers, args.backend, demo=args.demo)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{stats['images']} images in {os.path.join(args.out, args.split)}: "
+          f"{stats['images'] - stats['skipped']} rendered, {stats['skipped']} already there")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
