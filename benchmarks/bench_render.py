@@ -1,10 +1,12 @@
-"""Rendering speed: code maps per second at 640x480 for a ~100k-face mesh.
+"""Rendering speed: code maps per second at 640x480 for a 100k-face mesh, synthetic images/s.
 
-    python benchmarks/bench_render.py [--frames 100]
+    python benchmarks/bench_render.py [--frames 100] [--synth-images 40]
     LP_NUM_THREADS=1 python benchmarks/bench_render.py      # one core (llvmpipe threads)
 
-The mesh is an icosphere-based blob (100k faces, radius ~80 mm) with random 16-bit face codes;
-each frame uses a new random rotation at 500-700 mm.  Prints a Markdown table.
+The mesh is a UV sphere squashed to an ellipsoid (~100k faces, ~160 x 128 x 96 mm) with random
+16-bit face codes; each frame uses a new random rotation at 500-700 mm.  The synthetic-data row
+runs ``zebrajax.synthesize`` on the demo objects (3-6 objects per image, all files written).
+Prints a Markdown table.
 """
 
 import argparse
@@ -22,11 +24,11 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--frames", type=int, default=100)
     p.add_argument("--backend", default=None)
+    p.add_argument("--synth-images", type=int, default=40)
     args = p.parse_args()
-    ico = trimesh.creation.icosphere(subdivisions=6, radius=80.0)  # 81,920 faces
-    ico = ico.subdivide_to_size(4.4)  # ~100k faces
-    v = np.asarray(ico.vertices) * [1.0, 0.8, 0.6]
-    f = np.asarray(ico.faces)
+    sphere = trimesh.creation.uv_sphere(radius=80.0, count=[158, 160])
+    v = np.asarray(sphere.vertices) * [1.0, 0.8, 0.6]
+    f = np.asarray(sphere.faces)
     rng = np.random.default_rng(0)
     codes = rng.integers(0, 2**16, len(f))
     K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
@@ -47,6 +49,17 @@ def main():
             fn(R, t)
         dt = (time.perf_counter() - t0) / len(poses)
         rows.append((label, dt))
+    r.close()
+    import tempfile
+
+    from zebrajax import synthesize
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        synthesize.synthesize(None, tmp, args.synth_images, demo=True, progress=False,
+                              backend=args.backend)
+        dt = (time.perf_counter() - t0) / args.synth_images
+    rows.append((f"synthetic image, demo objects, all files ({args.synth_images} images, incl. setup)", dt))
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, "
           f"LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'default')}, backend "
           f"{args.backend or os.environ.get('ZEBRAJAX_GL_BACKEND', 'egl')}; {len(f)} faces, 640x480, "

@@ -2,12 +2,14 @@
 
 Set-up happens here, so a user never exports anything: the OpenGL platform (EGL by default,
 OSMesa with ``backend="osmesa"`` or ``ZEBRAJAX_GL_BACKEND=osmesa``) is chosen before pyrender is
-first imported, and the two known pyrender fixes live in :func:`_patch_pyrender`:
+first imported, and the known pyrender fixes live in :func:`_patch_pyrender`:
 
 1. pyrender renders offscreen into a 4x MSAA framebuffer and enables ``GL_MULTISAMPLE``; silhouette
    pixels then blend into colours that are no code.  ``GL_MULTISAMPLE`` is turned off, so every
    pixel holds exactly one face's colour.
 2. numpy 2 removed ``np.infty``, which pyrender's bounds properties still use; the alias is added.
+3. pyrender's EGL ``delete_context`` calls ``eglTerminate`` on the display, which every context of
+   the process shares: closing one renderer would kill all others.  Only the context is destroyed.
 
 Conventions: OpenCV camera (x right, y down, z forward), ``K`` from the dataset, millimetres, any
 image size.  Two pixel-centre conventions:
@@ -41,7 +43,7 @@ _pyrender = None
 
 
 def _patch_pyrender(pyrender) -> None:
-    """The two pyrender fixes (see the module docstring); idempotent."""
+    """The pyrender fixes (see the module docstring); idempotent."""
     if not hasattr(np, "infty"):
         np.infty = np.inf  # pyrender's Mesh.bounds / Scene.bounds use the numpy-1 alias
     prr = pyrender.renderer
@@ -55,6 +57,22 @@ def _patch_pyrender(pyrender) -> None:
 
         prr.glEnable = _gl_enable
         prr._zebrajax_no_multisample = True
+    if os.environ.get("PYOPENGL_PLATFORM") == "egl":
+        from pyrender.platforms import egl
+
+        if not getattr(egl.EGLPlatform, "_zebrajax_keep_display", False):
+
+            def _delete_context(self):
+                from OpenGL.EGL import eglDestroyContext, eglMakeCurrent, EGL_NO_CONTEXT, EGL_NO_SURFACE
+
+                if self._egl_display is not None and self._egl_context is not None:
+                    eglMakeCurrent(self._egl_display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT)
+                    eglDestroyContext(self._egl_display, self._egl_context)
+                self._egl_context = None
+                self._egl_display = None  # shared: terminated at process exit, not here
+
+            egl.EGLPlatform.delete_context = _delete_context
+            egl.EGLPlatform._zebrajax_keep_display = True
 
 
 def load_pyrender(backend: str | None = None):
@@ -100,7 +118,8 @@ def rgb_to_codes(rgb: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass
 class _Model:
-    node: object  # pyrender.Node, persistent in the renderer's scene
+    mesh: object  # pyrender.Mesh, uploaded once
+    nodes: list  # pyrender.Nodes showing it, one per instance rendered at once
     vertices: np.ndarray  # (N, 3) float64 mm, for the near/far range
 
 
@@ -136,11 +155,9 @@ class Renderer:
 
     def _add(self, key, mesh, vertices) -> None:
         if key in self._models:
-            self._scene.remove_node(self._models[key].node)
-        node = self._pr.Node(mesh=mesh, matrix=np.eye(4))
-        mesh.is_visible = False
-        self._scene.add_node(node)
-        self._models[key] = _Model(node, np.asarray(vertices, np.float64))
+            for node in self._models[key].nodes:
+                self._scene.remove_node(node)
+        self._models[key] = _Model(mesh, [], np.asarray(vertices, np.float64))
 
     def has(self, key) -> bool:
         return key in self._models
@@ -215,14 +232,30 @@ class Renderer:
         return True
 
     def _render(self, keys: list, poses: list[np.ndarray], K: np.ndarray, flags: int):
-        for key, m in self._models.items():
-            m.node.mesh.is_visible = False
-        for key, T in zip(keys, poses):
+        for key in keys:
             if key not in self._models:
                 raise KeyError(f"object {key!r} is not registered in this renderer")
+        # One scene node per instance: the same object may appear several times in an image.
+        used: dict = {}
+        for key, T in zip(keys, poses):
             m = self._models[key]
-            m.node.mesh.is_visible = True
-            self._scene.set_pose(m.node, T)
+            i = used.get(key, 0)
+            if i == len(m.nodes):
+                node = self._pr.Node(mesh=m.mesh, matrix=np.eye(4))
+                self._scene.add_node(node)
+                m.nodes.append(node)
+            self._scene.set_pose(m.nodes[i], T)
+            used[key] = i + 1
+        # Unused objects are hidden, not removed: pyrender frees the GPU buffers of a mesh that
+        # leaves the scene, and re-uploading a 400k-face mesh per render is slow.  Spare
+        # instance nodes of a visible object are parked behind the camera (clipped).
+        parked = np.eye(4)
+        parked[2, 3] = -1e9
+        for key, m in self._models.items():
+            n = used.get(key, 0)
+            m.mesh.is_visible = n > 0
+            for node in m.nodes[n:]:
+                self._scene.set_pose(node, parked)
         if not self._set_camera(K, poses, keys):
             return None
         return self._renderer.render(self._scene, flags=flags)

@@ -229,7 +229,8 @@ def _init_worker(models_dir: str, obj_ids: list[int], cfg: SynthConfig, backend:
 
     _WORKER.clear()
     rgb = render.Renderer(cfg.width, cfg.height, backend=backend, pixel_center="opencv")
-    ann = render.SceneAnnotator(cfg.width, cfg.height, backend=backend)
+    # Masks in the RGB's own pixel convention, so rgb, depth, masks and code maps align exactly.
+    ann = render.SceneAnnotator(cfg.width, cfg.height, backend=backend, pixel_center="opencv")
     for obj_id in obj_ids:
         path = bop.model_path(models_dir, obj_id)
         m = meshes.load_mesh(path)
@@ -348,6 +349,11 @@ def synthesize(models_dir: str | None, out: str, images: int, split: str = "trai
         "cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1], "width": cfg.width,
         "height": cfg.height, "depth_scale": DEPTH_SCALE})
     diameters = {o: info[o].diameter for o in obj_ids}
+    record = {"seed": seed, "images": images, "objects": obj_ids, "config": dataclasses.asdict(cfg),
+              "natural_backgrounds": len(_natural_images(cfg.background_dir)),
+              "pixel_center": "opencv"}
+    os.makedirs(os.path.join(out, split), exist_ok=True)
+    _write_json(os.path.join(out, split, "synthesis.json"), record)
 
     # Existing scenes: keep what is written (resume).
     scenes: dict[int, dict[str, dict]] = {}

@@ -1,0 +1,117 @@
+"""synthesize: a BOP split whose scene_gt_info agrees with its own masks; determinism; resume."""
+
+import hashlib
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from zebrajax import bop, render, synthesize
+
+CFG = synthesize.SynthConfig(width=320, height=240,
+                             K=(300.0, 0.0, 160.0, 0.0, 300.0, 120.0, 0.0, 0.0, 1.0),
+                             min_objects=3, max_objects=5, images_per_scene=3)
+
+
+def _digest(root):
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and p.name != "synthesis.json":
+            h.update(p.relative_to(root).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth")
+    synthesize.synthesize(None, str(out), 5, seed=3, cfg=CFG, demo=True, progress=False)
+    return out
+
+
+def test_writes_a_complete_bop_split(synth):
+    assert bop.list_scenes(synth, "train_pbr") == [0, 1]
+    info = bop.load_models_info(synth / "models" / "models_info.json")
+    assert sorted(info) == [1, 2, 3]
+    cam = bop.load_camera(synth / "camera.json")
+    assert (cam["width"], cam["height"]) == (320, 240)
+    n_images = 0
+    for scene_id in (0, 1):
+        scene = synth / "train_pbr" / f"{scene_id:06d}"
+        gts = bop.load_scene_gt(scene / "scene_gt.json")
+        cams = bop.load_scene_camera(scene / "scene_camera.json")
+        infos = bop.load_scene_gt_info(scene / "scene_gt_info.json")
+        assert sorted(gts) == sorted(cams) == sorted(infos)
+        for im_id, insts in gts.items():
+            n_images += 1
+            assert 3 <= len(insts) <= 5 and len(infos[im_id]) == len(insts)
+            img = bop.load_image(bop.image_path(str(scene), im_id))
+            assert img.shape == (240, 320, 3)
+            depth = bop.load_depth(scene / "depth" / f"{im_id:06d}.png", cams[im_id].depth_scale)
+            visib = []
+            for gt_id, (g, i) in enumerate(zip(insts, infos[im_id])):
+                m = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, False))
+                mv = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, True))
+                visib.append(mv)
+                assert not (mv & ~m).any()  # visible never exceeds full
+                assert i.px_count_visib == mv.sum()
+                assert i.px_count_valid == m.sum()
+                assert i.px_count_all >= m.sum()  # also counts the part outside the image
+                assert i.visib_fract == pytest.approx(mv.sum() / max(i.px_count_all, 1))
+                if mv.any():
+                    assert list(i.bbox_visib) == render.bbox_from_mask(mv)
+                    if i.px_count_all == m.sum():  # fully inside: bbox_obj is the mask's box
+                        assert list(i.bbox_obj) == render.bbox_from_mask(m)
+                    else:  # truncated: the box reaches outside the image
+                        x, y, w, h = i.bbox_obj
+                        assert x < 0 or y < 0 or x + w >= 320 or y + h >= 240
+                # The depth image is the scene depth: the visible object's surface.
+                if mv.sum() > 50:
+                    inner = cv2.erode(mv.astype(np.uint8), np.ones((3, 3))) > 0
+                    z = depth[inner]
+                    assert np.all(z > 0) and abs(np.median(z) - g.t[2]) < 0.6 * info[g.obj_id].diameter
+            v = np.stack(visib)
+            assert v.sum(0).max() <= 1
+            np.testing.assert_array_equal(v.any(0), depth > 0)  # same pixel convention as rgb
+    assert n_images == 5
+    record = json.loads((synth / "train_pbr" / "synthesis.json").read_text())
+    assert record["seed"] == 3 and record["pixel_center"] == "opencv"
+
+
+def test_scenes_have_occlusions(synth):
+    fracs = [i.visib_fract for s in (0, 1) for insts in bop.load_scene_gt_info(
+        synth / "train_pbr" / f"{s:06d}" / "scene_gt_info.json").values() for i in insts]
+    assert min(fracs) < 0.95  # some object is occluded or truncated
+    assert max(fracs) > 0.5
+
+
+def test_deterministic_and_resumable(synth, tmp_path):
+    a = tmp_path / "a"
+    synthesize.synthesize(None, str(a), 3, seed=3, cfg=CFG, demo=True, progress=False)
+    first = (a / "train_pbr" / "000000" / "rgb" / "000000.jpg").stat().st_mtime_ns
+    stats = synthesize.synthesize(None, str(a), 5, seed=3, cfg=CFG, demo=True, progress=False)
+    assert stats["skipped"] == 3
+    assert (a / "train_pbr" / "000000" / "rgb" / "000000.jpg").stat().st_mtime_ns == first
+    assert _digest(a) == _digest(synth)  # 3 + 2 resumed == 5 at once, byte for byte
+    b = tmp_path / "b"
+    synthesize.synthesize(None, str(b), 2, seed=4, cfg=CFG, demo=True, progress=False)
+    assert (b / "train_pbr/000000/rgb/000000.jpg").read_bytes() != (
+        synth / "train_pbr/000000/rgb/000000.jpg").read_bytes()
+
+
+def test_poses_cover_the_view_sphere():
+    rng = np.random.default_rng(0)
+    zs = np.array([synthesize._random_rotation(rng)[2] for _ in range(4000)])  # camera axis in model
+    # Uniform rotations: the viewing direction is uniform on the sphere, so each coordinate of it is
+    # uniform on [-1, 1] (Archimedes): mean 0, variance 1/3.
+    assert abs(zs.mean()) < 0.03 and zs.var(axis=0) == pytest.approx(np.full(3, 1 / 3), abs=0.03)
+    R = synthesize._random_rotation(rng)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+def test_cli_errors(tmp_path, capsys):
+    assert synthesize.main(["--models", str(tmp_path / "none"), "--out", str(tmp_path / "o"),
+                            "--images", "1"]) == 2
+    assert "models folder not found" in capsys.readouterr().err
