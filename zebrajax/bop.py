@@ -108,6 +108,11 @@ DATASETS: dict[str, DatasetInfo] = {
         "hb", tuple(range(1, 34)), symmetric_obj_ids=(10, 11, 14),
         bop_symmetric_obj_ids=(6, 10, 11, 12, 13, 14, 18, 24, 29),
         image_size=(640, 480), train_splits=("train_pbr",), test_split="test_primesense"),
+    # zebrajax's built-in demo objects (zebrajax.demo), for the quick start and tests.
+    "demo": DatasetInfo(
+        "demo", (1, 2, 3), symmetric_obj_ids=(), bop_symmetric_obj_ids=(), image_size=(640, 480),
+        train_splits=("train_pbr",), test_split="test",
+        names=((1, "lblock"), (2, "mug"), (3, "drill"))),
 }
 
 

@@ -1,0 +1,35 @@
+"""LM-O, the paper's configuration (ZebraPose, CVPR 2022, Table 3: 76.9 % mean ADD(-S)).
+
+    python -m zebrajax.train experiments/lmo.py --workdir runs/lmo dataset_root=/data/bop/lmo
+    python -m zebrajax.train experiments/lmo.py --config-arg bop ...   # BOP-challenge variant
+
+One network per object (8 objects, 380k steps each, batch 32 = 8 train_real + 24 train_pbr,
+Adam 2e-4 fixed, 256 -> 128, 16-bit codes, histogram-weighted BCE with s = 3, c = 0.51).
+LM-O has no real training split in BOP: ``train_real`` must hold the LM real images of the 8
+objects in BOP layout (as the paper). ``arg="bop"``: pbr only, square crops
+(``config_BOP/lmo``).
+"""
+
+import os
+
+from zebrajax import bop, config
+
+
+def get_config(arg=None):
+    c = config.base()
+    c.name = "lmo"
+    c.dataset = "lmo"
+    c.dataset_root = os.path.join(os.environ.get("ZEBRAJAX_BOP_ROOT", "bop"), "lmo")
+    c.objects = bop.DATASETS["lmo"].obj_ids
+    c.train_splits = ("train_real", "train_pbr")
+    c.split_batch = (8, 24)  # second_dataset_ratio 0.75
+    c.crop_method = "crop_resize"  # the paper configs
+    c.num_steps = 380_000
+    c.num_workers = 8
+    if arg == "bop":
+        c.train_splits = ("train_pbr",)
+        c.split_batch = (32,)
+        c.crop_method = "crop_square_resize"
+    elif arg not in (None, "paper"):
+        raise ValueError(f"experiments/lmo.py: arg must be 'paper' or 'bop', got {arg!r}")
+    return c

@@ -1,0 +1,52 @@
+"""config: experiment files, typed overrides, locked keys."""
+
+import pathlib
+
+import pytest
+
+from zebrajax import config
+
+EXP = pathlib.Path(__file__).resolve().parents[1] / "experiments"
+
+
+def test_paper_configs():
+    y = config.load(str(EXP / "ycbv.py"))
+    assert len(y.objects) == 21 and y.split_batch == (4, 28) and config.batch_size(y) == 32
+    assert y.optim.learning_rate == 2e-4 and y.num_steps == 380_000
+    assert (y.input_size, y.net.bits, y.net.radix) == (256, 16, 2)
+    assert (y.loss.sharpness, y.loss.center, y.loss.code_weight, y.loss.ema) == (3.0, 0.51, 3.0, 0.05)
+    assert y.min_visib_fract == 0.2 and y.crop_method == "crop_resize"
+    lmo = config.load(str(EXP / "lmo.py"))
+    assert lmo.objects == (1, 5, 6, 8, 9, 10, 11, 12) and lmo.split_batch == (8, 24)
+    bop = config.load(str(EXP / "lmo.py"), arg="bop")
+    assert bop.train_splits == ("train_pbr",) and bop.crop_method == "crop_square_resize"
+    q = config.load(str(EXP / "quickstart.py"))
+    assert q.synthetic.demo and q.synthetic.images > 0
+
+
+def test_typed_overrides():
+    c = config.load(str(EXP / "ycbv.py"), ["num_steps=10", "optim.learning_rate=1e-3",
+                                            "objects=2,15", "loss.hist_weighting=false",
+                                            "net.blocks=1,1,1,1", "dataset_root=/x"])
+    assert c.num_steps == 10 and isinstance(c.num_steps, int)
+    assert c.optim.learning_rate == 1e-3
+    assert c.objects == (2, 15) and c.net.blocks == (1, 1, 1, 1)
+    assert c.loss.hist_weighting is False and c.dataset_root == "/x"
+
+
+def test_mistyped_overrides_are_errors():
+    with pytest.raises(KeyError, match="num_step"):
+        config.load(str(EXP / "ycbv.py"), ["num_step=10"])
+    with pytest.raises(KeyError, match="no section 'optimizer'"):
+        config.load(str(EXP / "ycbv.py"), ["optimizer.lr=1"])
+    with pytest.raises(ValueError, match="expected an int"):
+        config.load(str(EXP / "ycbv.py"), ["num_steps=ten"])
+    with pytest.raises(ValueError, match="key=value"):
+        config.load(str(EXP / "ycbv.py"), ["num_steps"])
+    with pytest.raises(ValueError, match="hist_weighting needs net.radix = 2"):
+        config.load(str(EXP / "ycbv.py"), ["net.radix=4"])
+    with pytest.raises(FileNotFoundError, match="nope.py"):
+        config.load("nope.py")
+    c = config.load(str(EXP / "ycbv.py"))
+    with pytest.raises(AttributeError):
+        c.not_a_field = 1  # locked

@@ -1,0 +1,68 @@
+"""Data parallelism: 4 fake CPU devices give the losses of one device (run in a subprocess,
+because XLA_FLAGS must be set before jax is imported)."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+SCRIPT = r"""
+import json, os
+from functools import partial
+import jax, jax.numpy as jnp, numpy as np
+from zebrajax import config, sharding, train, train_state
+assert len(jax.devices()) == 4, jax.devices()
+cfg = config.load("experiments/quickstart.py", ["input_size=32", "net.base_width=8", "net.bits=4",
+                                                "split_batch=8"])
+tx = train_state.make_optimizer(cfg)
+net = train_state.make_net(cfg)
+loss_cfg = train_state.loss_config(cfg)
+rng = np.random.default_rng(0)
+batches = [{"image": rng.integers(0, 255, (8, 32, 32, 3), np.uint8),
+            "mask": (rng.random((8, 16, 16)) < 0.4).astype(np.float32),
+            "full_mask": (rng.random((8, 16, 16)) < 0.5).astype(np.float32),
+            "codes": rng.integers(-1, 16, (8, 16, 16)).astype(np.int32)} for _ in range(3)]
+out = {}
+for n in (1, 4):
+    mesh = sharding.make_mesh(jax.devices()[:n])
+    repl = sharding.replicated(mesh)
+    state = jax.jit(partial(train_state.create, cfg, tx=tx), out_shardings=repl)(jax.random.key(0))
+    step = jax.jit(partial(train.train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=False),
+                   out_shardings=(repl, repl, repl))
+    losses, hists = [], []
+    for b in batches:
+        gb = sharding.to_global(b, mesh)
+        assert len(gb["image"].sharding.device_set) == n
+        state, m, finite = step(state, gb)
+        losses.append(float(m["loss"]))
+        hists.append(np.asarray(m["hist"]).tolist())
+    leaves = jax.tree.leaves(state.params)
+    out[n] = {"loss": losses, "hist": hists,
+              "param_sum": float(sum(jnp.sum(jnp.abs(p)) for p in leaves)),
+              "bn_mean": float(jnp.sum(jax.tree.leaves(state.batch_stats)[0]))}
+print("RESULT" + json.dumps(out))
+"""
+
+
+def test_four_devices_equal_one():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT")][0]
+    res = json.loads(line[len("RESULT"):])
+    one, four = res["1"], res["4"]
+    # Steps 1-2 agree to float32 reduction order.  Later steps drift slightly: Adam divides by
+    # sqrt(v), amplifying rounding differences of near-zero gradients (seen: 1e-4 at step 3).
+    np.testing.assert_allclose(four["loss"][:2], one["loss"][:2], rtol=1e-5)
+    np.testing.assert_allclose(four["loss"], one["loss"], rtol=1e-3)
+    np.testing.assert_allclose(four["hist"][:2], one["hist"][:2], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(four["param_sum"], one["param_sum"], rtol=1e-4)
+    np.testing.assert_allclose(four["bn_mean"], one["bn_mean"], rtol=1e-3, atol=1e-5)
+    assert one["loss"][0] != one["loss"][2]  # it trained

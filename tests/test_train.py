@@ -1,0 +1,137 @@
+"""Training: the real experiment config shrunk to CPU size; checkpoints; resume after SIGKILL;
+NaN stop."""
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+from functools import partial
+
+import jax
+import numpy as np
+import pytest
+
+from zebrajax import checkpoint, config, train, train_state
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TINY = ["input_size=32", "net.base_width=8", "net.blocks=1,1,1,1", "net.bits=8",
+        "objects=1", "train_splits=train_pbr", "split_batch=4", "num_workers=0",
+        "synthetic.demo=true", "synthetic.images=6", "synthetic.test_images=0",
+        "synthetic.width=320", "synthetic.height=240", "synthetic.max_objects=4"]
+
+
+def _cfg(root, extra=()):
+    return config.load(str(ROOT / "experiments" / "ycbv.py"),
+                       TINY + [f"dataset_root={root}"] + list(extra))
+
+
+def _final_state(cfg, workdir):
+    tx = train_state.make_optimizer(cfg)
+    template = jax.eval_shape(partial(train_state.create, cfg, tx=tx), jax.random.key(0))
+    mngr = checkpoint.manager(workdir)
+    state, data_state, cfg_json = checkpoint.restore(mngr, template)
+    mngr.close()
+    return state, data_state, cfg_json
+
+
+def test_smoke_train_checkpoint_and_skip(tmp_path):
+    cfg = _cfg(tmp_path / "data", ["num_steps=4", "checkpoint_every=2", "log_every=1"])
+    res = train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)
+    wd = tmp_path / "run" / "obj_000001"
+    assert res[1]["step"] == 4 and np.isfinite(res[1]["loss"])
+    steps = sorted(int(p.name) for p in (wd / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps == [2, 4]
+    rows = [json.loads(l) for l in (wd / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [1, 2, 3, 4]
+    assert len(rows[0]["hist"]) == 8 and all(np.isfinite(r["loss"]) for r in rows)
+    assert any(p.name.startswith("events.out.tfevents") for p in (wd / "tb").iterdir())
+    state, data_state, cfg_json = _final_state(cfg, str(wd))
+    assert int(state.step) == 4 and np.asarray(state.hist).shape == (8,)
+    assert np.asarray(state.hist).sum() > 0  # the EMA histogram is in the checkpoint
+    assert cfg_json["net"]["bits"] == 8 and json.dumps(data_state)
+    # Re-running a finished object does nothing.
+    again = train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)
+    assert again[1]["status"] == "finished"
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
+    good = _cfg(tmp_path / "data", ["num_steps=2", "checkpoint_every=2", "log_every=2"])
+    train.train_and_evaluate(good, str(tmp_path / "run"), progress=False)
+    # Resume with a learning rate that blows the weights up: the run must stop with a message
+    # and save nothing after the good step-2 checkpoint.
+    bad = _cfg(tmp_path / "data", ["num_steps=8", "checkpoint_every=2", "log_every=2",
+                                   "optim.learning_rate=1e38"])
+    with pytest.raises(train.TrainingDiverged, match="NaN/inf"):
+        train.train_and_evaluate(bad, str(tmp_path / "run"), progress=False)
+    wd = tmp_path / "run" / "obj_000001"
+    steps = sorted(int(p.name) for p in (wd / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps == [2]
+    state, _, _ = _final_state(bad, str(wd))
+    leaves = [np.asarray(x) for x in jax.tree.leaves(state.params)]
+    assert all(np.all(np.isfinite(x)) for x in leaves)
+
+
+def _run(workdir, data_root, steps, env):
+    args = [sys.executable, "-m", "zebrajax.train", str(ROOT / "experiments" / "ycbv.py"),
+            "--workdir", str(workdir)] + TINY + [f"dataset_root={data_root}", f"num_steps={steps}",
+                                                 "checkpoint_every=10", "log_every=10"]
+    return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def test_sigkill_and_resume_equals_uninterrupted(tmp_path):
+    data_root = tmp_path / "data"
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    steps = 120
+    # The uninterrupted reference (it also prepares the shared dataset).
+    ref = _run(tmp_path / "ref", data_root, steps, env)
+    out, err = ref.communicate(timeout=600)
+    assert ref.returncode == 0, err.decode()[-3000:]
+    # Killed with SIGKILL once a checkpoint exists, then resumed with the same command.
+    victim = _run(tmp_path / "killed", data_root, steps, env)
+    ckpts = tmp_path / "killed" / "obj_000001" / "checkpoints"
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        done = [p for p in ckpts.glob("*") if p.name.isdigit() and (p / "commit_success.txt").exists()] \
+            if ckpts.is_dir() else []
+        if done or victim.poll() is not None:
+            break
+        time.sleep(0.02)
+    assert victim.poll() is None, "training finished before it could be killed"
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    killed_at = max(int(p.name) for p in ckpts.glob("*") if p.name.isdigit())
+    assert killed_at < steps
+    resumed = _run(tmp_path / "killed", data_root, steps, env)
+    out, err = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, err.decode()[-3000:]
+    cfg = _cfg(data_root, [f"num_steps={steps}"])
+    a, da, _ = _final_state(cfg, str(tmp_path / "ref" / "obj_000001"))
+    b, db, _ = _final_state(cfg, str(tmp_path / "killed" / "obj_000001"))
+    assert int(a.step) == int(b.step) == steps
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert da == db
+
+
+def test_full_size_paper_network_one_step():
+    """The paper's network (all widths and blocks of experiments/ycbv.py) takes one training step
+    (at 64x64 crops to keep the CPU time small; the 256 shapes are checked in test_model)."""
+    cfg = config.load(str(ROOT / "experiments" / "ycbv.py"), ["input_size=64"])
+    assert tuple(cfg.net.blocks) == (3, 4, 6, 3) and cfg.net.base_width == 64
+    tx = train_state.make_optimizer(cfg)
+    state = jax.jit(partial(train_state.create, cfg, tx=tx))(jax.random.key(0))
+    rng = np.random.default_rng(0)
+    batch = {"image": rng.integers(0, 255, (2, 64, 64, 3), np.uint8),
+             "mask": (rng.random((2, 32, 32)) < 0.4).astype(np.float32),
+             "full_mask": (rng.random((2, 32, 32)) < 0.5).astype(np.float32),
+             "codes": rng.integers(-1, 2**16, (2, 32, 32)).astype(np.int32)}
+    step = jax.jit(partial(train.train_step, net=train_state.make_net(cfg),
+                           loss_cfg=train_state.loss_config(cfg), tx=tx, bgr=False))
+    before = np.asarray(state.params["layer5_2"]["conv2"]["kernel"]).copy()
+    new, metrics, finite = step(state, batch)
+    assert bool(finite) and np.isfinite(float(metrics["loss"]))
+    assert np.asarray(metrics["hist"]).shape == (16,)
+    assert not np.array_equal(before, np.asarray(new.params["layer5_2"]["conv2"]["kernel"]))

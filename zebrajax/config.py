@@ -1,0 +1,188 @@
+"""Configs are Python files with ``get_config(arg=None)`` returning a locked ``ConfigDict``.
+
+    cfg = config.load("experiments/ycbv.py", overrides=["num_steps=1000", "net.base_width=16"])
+
+``base()`` holds every field with its default and a comment; experiment files change a few.
+Overrides are ``key=value`` strings (dotted keys); the value is parsed to the type of the
+existing field (bools accept true/false/1/0, tuples take comma-separated items) and a key that
+does not exist is an error, never a silently added field.  A config file may also define
+``sweep()`` yielding override dicts (used by ``zebrajax.sweep``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+
+import ml_collections
+
+
+def base() -> ml_collections.ConfigDict:
+    """Every training field, with the official ZebraPose values as defaults."""
+    c = ml_collections.ConfigDict()
+    c.name = "zebrapose"  # a label for logs
+    # ---- data
+    c.dataset = "lmo"  # BOP short name (zebrajax.bop.DATASETS): object ids, symmetric lists
+    c.dataset_root = ""  # BOP dataset folder (holds models/, train_pbr/, ...)
+    c.objects = (1,)  # obj ids; one network per object, trained in turn
+    c.train_splits = ("train_real", "train_pbr")  # splits mixed in every batch
+    c.split_batch = (8, 24)  # samples per batch from each split (sum = batch size)
+    c.codes_dir = ""  # surface encodings; "" -> {dataset_root}/zebrajax_codes
+    c.labels_suffix = "_codes"  # code maps in {dataset_root}/{split}{labels_suffix}
+    c.min_visib_fract = 0.2  # training samples need visib_fract > this
+    c.test_split = "test"
+    c.test_min_visib_fract = 0.1
+    c.input_size = 256  # network input (crop) size; the output is input_size / 2
+    c.crop_method = "crop_square_resize"  # or "crop_resize" (the paper configs: aspect distorted)
+    c.padding = 1.5  # box padding ratio
+    c.zoom_in = True  # dynamic zoom-in (scale U[0.75, 1.25], shift U[-0.25, 0.25])
+    c.augment_color = True  # the reference's colour augmentation (p = 0.8)
+    c.input_bgr = False  # True: feed BGR like the official code (only for official weights)
+    c.num_workers = 4  # loader worker processes (0 = in the main process)
+    c.prepare_labels = True  # encode the models and render missing code maps before training
+    # ---- synthetic data (zebrajax.synthesize), made in dataset_root before training when
+    # images > 0: training from a CAD model alone.
+    c.synthetic = ml_collections.ConfigDict()
+    c.synthetic.models = ""  # BOP models folder of the objects ("" with demo=True: built-in)
+    c.synthetic.demo = False  # use the built-in demo objects
+    c.synthetic.images = 0  # training images to synthesize (0 = none)
+    c.synthetic.test_images = 0  # held-out images (split test_split)
+    c.synthetic.width = 640
+    c.synthetic.height = 480
+    c.synthetic.min_objects = 3
+    c.synthetic.max_objects = 6
+    c.synthetic.workers = 1
+    # ---- network
+    c.net = ml_collections.ConfigDict()
+    c.net.bits = 16  # code length d
+    c.net.radix = 2  # 2, 4, 16 or 256 (radix ablation)
+    c.net.base_width = 64  # 64 = ResNet-34 widths
+    c.net.blocks = (3, 4, 6, 3)  # layer1, layer2, layer4, layer5 blocks
+    c.backbone_weights = ""  # torchvision ResNet-34 weights for stem/layer1/layer2 ("" = random)
+    c.dtype = "float32"  # compute dtype of the network ("bfloat16" on GPUs/TPUs)
+    # ---- loss
+    c.loss = ml_collections.ConfigDict()
+    c.loss.hist_weighting = True  # hierarchical (histogram-weighted) BCE; False = plain BCE
+    c.loss.sharpness = 3.0  # s in exp(s min(H, c - H)); paper: 0.5
+    c.loss.center = 0.51  # c; paper: 0.5
+    c.loss.ema = 0.05  # lambda of the histogram EMA
+    c.loss.code_weight = 3.0  # alpha
+    c.loss.masked_mean = False  # False: mean over all pixels, as the official code
+    c.loss.mask_target = "visible"  # or "full"
+    # ---- optimisation
+    c.optim = ml_collections.ConfigDict()
+    c.optim.learning_rate = 2e-4  # Adam, fixed
+    c.optim.b1 = 0.9
+    c.optim.b2 = 0.999
+    c.optim.eps = 1e-8
+    c.num_steps = 380_000
+    c.seed = 0
+    # ---- bookkeeping
+    c.log_every = 50  # steps between log lines / TensorBoard points
+    c.checkpoint_every = 1000
+    c.keep_checkpoints = 3
+    c.distributed = False  # jax.distributed.initialize() for multi-host runs
+    return c
+
+
+def _parse(value: str, current, key: str):
+    if isinstance(current, bool):
+        v = value.strip().lower()
+        if v in ("true", "1", "yes"):
+            return True
+        if v in ("false", "0", "no"):
+            return False
+        raise ValueError(f"override {key}={value!r}: expected a bool")
+    if isinstance(current, int):
+        try:
+            return int(value)
+        except ValueError:
+            raise ValueError(f"override {key}={value!r}: expected an int") from None
+    if isinstance(current, float):
+        try:
+            return float(value)
+        except ValueError:
+            raise ValueError(f"override {key}={value!r}: expected a float") from None
+    if isinstance(current, tuple):
+        items = [s.strip() for s in value.strip("()[]").split(",") if s.strip()]
+        proto = current[0] if current else ""
+        return tuple(_parse(s, proto, key) for s in items)
+    if isinstance(current, str):
+        return value
+    raise ValueError(f"override {key}: cannot set a field of type {type(current).__name__}")
+
+
+def apply_overrides(cfg: ml_collections.ConfigDict, overrides) -> ml_collections.ConfigDict:
+    """Apply ``key=value`` strings or a {key: value} dict (dotted keys) to a config, in place."""
+    items = overrides.items() if isinstance(overrides, dict) else [_split(o) for o in overrides]
+    for key, value in items:
+        node, parts = cfg, key.split(".")
+        for p in parts[:-1]:
+            if p not in node or not isinstance(node[p], ml_collections.ConfigDict):
+                raise KeyError(f"unknown config key {key!r} (no section {p!r})")
+            node = node[p]
+        leaf = parts[-1]
+        if leaf not in node:
+            close = [k for k in node.keys() if k[:3] == leaf[:3]]
+            raise KeyError(f"unknown config key {key!r}" + (f"; did you mean {close}?" if close else ""))
+        if isinstance(value, str):
+            value = _parse(value, node[leaf], key)
+        with node.unlocked():
+            node[leaf] = value
+    return cfg
+
+
+def _split(item: str) -> tuple[str, str]:
+    if "=" not in item:
+        raise ValueError(f"override {item!r} must look like key=value")
+    k, v = item.split("=", 1)
+    return k.strip(), v
+
+
+def load_module(path: str):
+    """Import a config file by path (without touching sys.path)."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"config file not found: {path}")
+    name = "zebrajax_config_" + os.path.splitext(os.path.basename(path))[0]
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    if not hasattr(module, "get_config"):
+        raise ValueError(f"{path}: a config file must define get_config(arg=None)")
+    return module
+
+
+def load(path: str, overrides=(), arg: str | None = None) -> ml_collections.ConfigDict:
+    """Load ``path``'s ``get_config(arg)``, lock it, then apply ``overrides``."""
+    module = load_module(path)
+    cfg = module.get_config(arg) if arg is not None else module.get_config()
+    if not isinstance(cfg, ml_collections.ConfigDict):
+        raise ValueError(f"{path}: get_config() must return an ml_collections.ConfigDict")
+    cfg.lock()
+    apply_overrides(cfg, overrides)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: ml_collections.ConfigDict) -> None:
+    """Cross-field checks with messages that name the field."""
+    if len(cfg.train_splits) != len(cfg.split_batch):
+        raise ValueError(f"train_splits {cfg.train_splits} and split_batch {cfg.split_batch} "
+                         "must have the same length")
+    if any(b < 0 for b in cfg.split_batch) or sum(cfg.split_batch) < 1:
+        raise ValueError(f"split_batch {cfg.split_batch} must be >= 0 and sum to >= 1")
+    if cfg.input_size % 16:
+        raise ValueError(f"input_size {cfg.input_size} must be a multiple of 16")
+    if cfg.crop_method not in ("crop_square_resize", "crop_resize"):
+        raise ValueError(f"crop_method must be crop_square_resize or crop_resize, got {cfg.crop_method!r}")
+    if cfg.net.radix != 2 and cfg.loss.hist_weighting:
+        raise ValueError("loss.hist_weighting needs net.radix = 2 (set loss.hist_weighting=False)")
+    if not cfg.objects:
+        raise ValueError("objects must list at least one obj id")
+
+
+def batch_size(cfg) -> int:
+    return int(sum(cfg.split_batch))

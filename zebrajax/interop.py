@@ -1,0 +1,168 @@
+"""Tensor names shared with the official PyTorch ``BinaryCodeNet_Deeplab`` (pure NumPy).
+
+Every Flax variable of :class:`zebrajax.model.ZebraPoseNet` corresponds to one tensor of the
+official state dict (``../shared/reference/official_state_dict.tsv``):
+
+- conv kernels: Flax (kh, kw, in, out) <-> PyTorch (out, in, kh, kw), i.e. ``transpose(3, 2, 0, 1)``;
+- transposed-conv kernels: Flax (kh, kw, out, in) with ``transpose_kernel=True`` <-> PyTorch
+  ``ConvTranspose2d`` (in, out, kh, kw): the same permutation;
+- BatchNorm: scale/bias <-> weight/bias, batch_stats mean/var <-> running_mean/running_var.
+
+The official dict also holds aliases (``net.resnet.resnet_layer_{1,2,3}.*`` share the modules of
+``net.resnet.resnet.{0,1,4,5}.*``) and ``num_batches_tracked`` counters; :func:`from_official`
+accepts either name and ignores the counters.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+_BN = {"scale": "weight", "bias": "bias", "mean": "running_mean", "var": "running_var"}
+_UP = {"deconv": "0", "bn0": "1", "conv1": "3", "bn1": "4", "conv2": "6", "bn2": "7"}
+_BLOCK = {"conv1": "conv1", "bn1": "bn1", "conv2": "conv2", "bn2": "bn2",
+          "downsample_conv": "downsample.0", "downsample_bn": "downsample.1"}
+
+# Official aliases -> canonical prefixes.
+ALIASES = (
+    ("net.resnet.resnet_layer_1.0.", "net.resnet.resnet.0."),
+    ("net.resnet.resnet_layer_1.1.", "net.resnet.resnet.1."),
+    ("net.resnet.resnet_layer_2.1.", "net.resnet.resnet.4."),
+    ("net.resnet.resnet_layer_3.0.", "net.resnet.resnet.5."),
+)
+
+
+def _module_key(path: tuple[str, ...]) -> str:
+    """Official module prefix of a Flax module path (without the leaf)."""
+    top = path[0]
+    if top == "stem_conv":
+        return "net.resnet.resnet.0"
+    if top == "stem_bn":
+        return "net.resnet.resnet.1"
+    m = re.fullmatch(r"layer([1245])_(\d+)", top)
+    if m:
+        stage, i = m.group(1), m.group(2)
+        prefix = {"1": "net.resnet.resnet.4", "2": "net.resnet.resnet.5",
+                  "4": "net.resnet.layer4", "5": "net.resnet.layer5"}[stage]
+        return f"{prefix}.{i}.{_BLOCK[path[1]]}"
+    if top == "aspp":
+        return f"net.aspp.{path[1]}"
+    if top in ("upsample_1", "upsample_2"):
+        return f"net.aspp.{top}.{_UP[path[1]]}"
+    if top.startswith("conv_1x1_4"):
+        return f"net.aspp.{top}"
+    raise KeyError(f"no official name for Flax module {'/'.join(path)}")
+
+
+def official_name(collection: str, path: tuple[str, ...]) -> str:
+    """The official state-dict key of a Flax variable (collection "params" or "batch_stats")."""
+    leaf = path[-1]
+    module = _module_key(path[:-1])
+    if leaf == "kernel":
+        return f"{module}.weight"
+    if collection == "params" and leaf == "bias" and not _is_bn(path):
+        return f"{module}.bias"
+    return f"{module}.{_BN[leaf]}"
+
+
+def _is_bn(path: tuple[str, ...]) -> bool:
+    name = path[-2]
+    return name.startswith("bn") or name.endswith("_bn") or name == "stem_bn"
+
+
+def _flatten(tree, prefix=()):
+    for k, v in tree.items():
+        if isinstance(v, dict) or hasattr(v, "items"):
+            yield from _flatten(v, prefix + (k,))
+        else:
+            yield prefix + (k,), v
+
+
+def _to_torch_layout(path, value):
+    value = np.asarray(value)
+    if path[-1] == "kernel":
+        return np.transpose(value, (3, 2, 0, 1))
+    return value
+
+
+def _to_flax_layout(path, value):
+    value = np.asarray(value)
+    if path[-1] == "kernel":
+        return np.transpose(value, (2, 3, 1, 0))
+    return value
+
+
+def to_official(variables) -> dict[str, np.ndarray]:
+    """Flax {"params", "batch_stats"} -> a dict keyed and laid out like the official state dict
+    (canonical keys only, no ``num_batches_tracked``)."""
+    out = {}
+    for collection in ("params", "batch_stats"):
+        for path, value in _flatten(dict(variables.get(collection, {}))):
+            key = official_name(collection, path)
+            if key in out:
+                raise ValueError(f"two Flax variables map to {key}")
+            out[key] = _to_torch_layout(path, value)
+    return out
+
+
+def canonical(key: str) -> str:
+    """Resolve an official alias key to its canonical name."""
+    for alias, target in ALIASES:
+        if key.startswith(alias):
+            return target + key[len(alias):]
+    return key
+
+
+def from_official(state_dict: dict, template) -> dict:
+    """Official state dict (numpy arrays; prefix ``module.`` tolerated) -> Flax variables shaped
+    like ``template``.  Raises naming every missing or mis-shaped key."""
+    sd = {}
+    for k, v in state_dict.items():
+        k = k[len("module."):] if k.startswith("module.") else k
+        if k.endswith("num_batches_tracked"):
+            continue
+        sd.setdefault(canonical(k), np.asarray(v))
+    errors, used, out = [], set(), {}
+    for collection in ("params", "batch_stats"):
+        flat = {}
+        for path, value in _flatten(dict(template.get(collection, {}))):
+            key = official_name(collection, path)
+            if key not in sd:
+                errors.append(f"missing {key}")
+                continue
+            arr = _to_flax_layout(path, sd[key])
+            if arr.shape != tuple(np.shape(value)):
+                errors.append(f"{key}: shape {sd[key].shape} does not fit {tuple(np.shape(value))}")
+                continue
+            used.add(key)
+            flat[path] = arr.astype(np.asarray(value).dtype)
+        out[collection] = _unflatten(flat)
+    unused = sorted(set(sd) - used)
+    if unused:
+        errors.append(f"unused keys: {unused[:8]}{' ...' if len(unused) > 8 else ''}")
+    if errors:
+        raise ValueError("state dict does not match the network: " + "; ".join(errors))
+    return out
+
+
+def _unflatten(flat: dict) -> dict:
+    out: dict = {}
+    for path, v in flat.items():
+        d = out
+        for k in path[:-1]:
+            d = d.setdefault(k, {})
+        d[path[-1]] = v
+    return out
+
+
+def read_reference_tsv(path) -> dict[str, tuple[int, ...]]:
+    """The shape of every tensor in ``official_state_dict.tsv`` (total lines skipped)."""
+    shapes = {}
+    with open(path) as f:
+        for line in f:
+            parts = line.rstrip("\n").split("\t")
+            if len(parts) < 2 or not parts[0].startswith("net."):
+                continue
+            shapes[parts[0]] = tuple(int(s) for s in parts[1].split(",")) if parts[1] else ()
+    return shapes

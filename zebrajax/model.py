@@ -1,0 +1,203 @@
+"""The ZebraPose network in Flax linen: ResNet-34 (OS 8) + ASPP + a two-step skip decoder.
+
+Input (B, S, S, 3) float32 (normalised RGB; S = 256 in the paper) -> logits at (S/2, S/2):
+``mask`` (B, S/2, S/2) and ``codes`` (B, S/2, S/2, n_digits) for radix 2, or
+(B, S/2, S/2, n_digits, radix) for radix > 2 (digit-major channels, as the official
+``conv_1x1_4_code``).  Digit / bit 0 is the MSB, the coarsest split.
+
+The layer structure follows the official ``BinaryCodeNet_Deeplab`` exactly (zebrapose-reference
+§5): torchvision ResNet-34 stem, layer1, layer2; two new dilated stages (``layer4``: 6 blocks,
+dilation 2; ``layer5``: 3 blocks, dilation 4; output stride 8); ASPP with four conv branches
+(1x1, 3x3 at dilations 6, 12, 18) and an image-pooling branch, fused by a 1x1 conv; decoder
+``upsample_1`` (ConvTranspose 3x3/2 + 2 convs) -> concat x_64 -> ``upsample_2`` -> concat x_128
+-> 1x1 head.  Module names mirror the official state-dict keys (see ``zebrajax.interop``), so
+published weights map one to one.  ``base_width`` and ``blocks`` shrink it for CPU configs.
+
+BatchNorm: PyTorch's momentum 0.1 is Flax's ``momentum=0.9``; eps 1e-5.  New convs are initialised
+like PyTorch's defaults (kaiming-uniform, a = sqrt(5): U(+-1/sqrt(fan_in)), biases likewise).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+# PyTorch's default conv init: kaiming_uniform(a=sqrt(5)) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
+torch_default_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+
+
+def _torch_bias_init(fan_in: int):
+    bound = 1.0 / math.sqrt(fan_in)
+
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return init
+
+
+def _bn(train: bool, name: str, dtype) -> nn.BatchNorm:
+    return nn.BatchNorm(use_running_average=not train, momentum=0.9, epsilon=1e-5, dtype=dtype,
+                        name=name)
+
+
+class BasicBlock(nn.Module):
+    """ResNet basic block: conv3x3-BN-ReLU-conv3x3-BN + shortcut, ReLU (padding = dilation)."""
+
+    features: int
+    stride: int = 1
+    dilation: int = 1
+    downsample: bool = False
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, train: bool):
+        d = self.dilation
+        conv = lambda f, k, s, dil, name: nn.Conv(  # noqa: E731
+            f, (k, k), (s, s), padding=[(dil * (k // 2), dil * (k // 2))] * 2,
+            kernel_dilation=(dil, dil), use_bias=False, kernel_init=torch_default_kernel_init,
+            dtype=self.dtype, name=name)
+        y = conv(self.features, 3, self.stride, d, "conv1")(x)
+        y = nn.relu(_bn(train, "bn1", self.dtype)(y))
+        y = conv(self.features, 3, 1, d, "conv2")(y)
+        y = _bn(train, "bn2", self.dtype)(y)
+        if self.downsample:
+            x = nn.Conv(self.features, (1, 1), (self.stride, self.stride), use_bias=False,
+                        kernel_init=torch_default_kernel_init, dtype=self.dtype,
+                        name="downsample_conv")(x)
+            x = _bn(train, "downsample_bn", self.dtype)(x)
+        return nn.relu(y + x)
+
+
+class UpBlock(nn.Module):
+    """ConvTranspose 3x3/2 (pad 1, output_padding 1) -> BN -> ReLU, then 2 x (conv3x3-BN-ReLU)."""
+
+    features: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, train: bool):
+        # PyTorch ConvTranspose2d(k=3, s=2, p=1, output_padding=1) == lax.conv_transpose with
+        # explicit padding (k-1-p, k-1-p+output_padding) = (1, 2) and the transposed kernel.
+        x = nn.ConvTranspose(self.features, (3, 3), strides=(2, 2), padding=((1, 2), (1, 2)),
+                             transpose_kernel=True, use_bias=False,
+                             kernel_init=torch_default_kernel_init, dtype=self.dtype,
+                             name="deconv")(x)
+        x = nn.relu(_bn(train, "bn0", self.dtype)(x))
+        for i in (1, 2):
+            x = nn.Conv(self.features, (3, 3), padding=[(1, 1), (1, 1)], use_bias=False,
+                        kernel_init=torch_default_kernel_init, dtype=self.dtype,
+                        name=f"conv{i}")(x)
+            x = nn.relu(_bn(train, f"bn{i}", self.dtype)(x))
+        return x
+
+
+class ASPP(nn.Module):
+    """Atrous spatial pyramid pooling (each branch conv has a bias, then BN + ReLU)."""
+
+    features: int = 256
+    rates: Sequence[int] = (6, 12, 18)
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, train: bool):
+        cin = x.shape[-1]
+
+        def branch(y, k, rate, name, bn_name):
+            pad = rate * (k // 2)
+            y = nn.Conv(self.features, (k, k), padding=[(pad, pad)] * 2,
+                        kernel_dilation=(rate, rate), kernel_init=torch_default_kernel_init,
+                        bias_init=_torch_bias_init(cin * k * k), dtype=self.dtype, name=name)(y)
+            return nn.relu(_bn(train, bn_name, self.dtype)(y))
+
+        outs = [branch(x, 1, 1, "conv_1x1_1", "bn_conv_1x1_1")]
+        for i, r in enumerate(self.rates, start=1):
+            outs.append(branch(x, 3, r, f"conv_3x3_{i}", f"bn_conv_3x3_{i}"))
+        pooled = jnp.mean(x, axis=(1, 2), keepdims=True)
+        pooled = branch(pooled, 1, 1, "conv_1x1_2", "bn_conv_1x1_2")
+        outs.append(jnp.broadcast_to(pooled, outs[0].shape))  # bilinear upsampling of 1x1
+        y = jnp.concatenate(outs, axis=-1)
+        return branch(y, 1, 1, "conv_1x1_3", "bn_conv_1x1_3")
+
+
+@dataclasses.dataclass(frozen=True)
+class NetConfig:
+    """Network hyper-parameters (the defaults are the paper's)."""
+
+    bits: int = 16  # code length d
+    radix: int = 2  # 2: one logit per bit; r > 2: r logits per digit (radix ablation)
+    base_width: int = 64  # stem/layer1 width; layer2 2x, layer4 4x, layer5 8x, ASPP/decoder 4x
+    blocks: tuple[int, int, int, int] = (3, 4, 6, 3)  # layer1, layer2, layer4, layer5
+    aspp_rates: tuple[int, int, int] = (6, 12, 18)
+
+    @property
+    def num_digits(self) -> int:
+        s = int(self.radix).bit_length() - 1
+        if self.radix < 2 or 1 << s != self.radix or self.bits % s:
+            raise ValueError(f"radix {self.radix} does not divide {self.bits} bits into digits")
+        return self.bits // s
+
+
+class ZebraPoseNet(nn.Module):
+    """The encoder-decoder.  ``__call__(x, train)`` -> {"mask": logits, "codes": logits}."""
+
+    config: NetConfig = NetConfig()
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, train: bool = False):
+        cfg = self.config
+        w = cfg.base_width
+        if x.ndim != 4 or x.shape[-1] != 3 or x.shape[1] % 8 or x.shape[2] % 8:
+            raise ValueError(f"input must be (B, H, W, 3) with H, W multiples of 8, got {x.shape}")
+        x = x.astype(self.dtype)
+        # resnet_layer_1: stem -> x_128 (stride 2)
+        x = nn.Conv(w, (7, 7), (2, 2), padding=[(3, 3), (3, 3)], use_bias=False,
+                    kernel_init=torch_default_kernel_init, dtype=self.dtype, name="stem_conv")(x)
+        x_128 = nn.relu(_bn(train, "stem_bn", self.dtype)(x))
+        # resnet_layer_2: maxpool 3x3/2 (pad 1) + layer1 -> x_64
+        x = nn.max_pool(x_128, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
+        for i in range(cfg.blocks[0]):
+            x = BasicBlock(w, dtype=self.dtype, name=f"layer1_{i}")(x, train)
+        x_64 = x
+        # resnet_layer_3: layer2 (stride 2)
+        for i in range(cfg.blocks[1]):
+            x = BasicBlock(2 * w, stride=2 if i == 0 else 1, downsample=i == 0, dtype=self.dtype,
+                           name=f"layer2_{i}")(x, train)
+        # New dilated stages at output stride 8.
+        for i in range(cfg.blocks[2]):
+            x = BasicBlock(4 * w, dilation=2, downsample=i == 0, dtype=self.dtype,
+                           name=f"layer4_{i}")(x, train)
+        for i in range(cfg.blocks[3]):
+            x = BasicBlock(8 * w, dilation=4, downsample=i == 0, dtype=self.dtype,
+                           name=f"layer5_{i}")(x, train)
+        x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, name="aspp")(x, train)
+        x = UpBlock(4 * w, dtype=self.dtype, name="upsample_1")(x, train)
+        x = jnp.concatenate([x, x_64], axis=-1)
+        x = UpBlock(4 * w, dtype=self.dtype, name="upsample_2")(x, train)
+        x = jnp.concatenate([x, x_128], axis=-1)
+        cin = x.shape[-1]
+        head = lambda f, name: nn.Conv(  # noqa: E731
+            f, (1, 1), kernel_init=torch_default_kernel_init, bias_init=_torch_bias_init(cin),
+            dtype=self.dtype, name=name)
+        n = cfg.num_digits
+        if cfg.radix == 2:
+            y = head(1 + n, "conv_1x1_4")(x).astype(jnp.float32)
+            return {"mask": y[..., 0], "codes": y[..., 1:]}
+        mask = head(1, "conv_1x1_4_mask")(x).astype(jnp.float32)[..., 0]
+        codes = head(n * cfg.radix, "conv_1x1_4_code")(x).astype(jnp.float32)
+        return {"mask": mask, "codes": codes.reshape(codes.shape[:-1] + (n, cfg.radix))}
+
+
+def init_variables(net: ZebraPoseNet, rng: jax.Array, input_size: int = 256):
+    """{"params": ..., "batch_stats": ...} for a (1, S, S, 3) input."""
+    x = jnp.zeros((1, input_size, input_size, 3), jnp.float32)
+    return net.init(rng, x, train=False)
+
+
+def count_params(params) -> int:
+    return int(sum(p.size for p in jax.tree.leaves(params)))

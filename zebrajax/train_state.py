@@ -1,0 +1,55 @@
+"""The carried training state: everything a resumed run needs, in one pytree."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from zebrajax import losses, model
+
+
+@flax.struct.dataclass
+class TrainState:
+    step: jax.Array  # () int32, number of steps taken
+    params: Any
+    batch_stats: Any  # BatchNorm running statistics
+    opt_state: Any
+    hist: jax.Array  # (n_digits,) float32, the EMA bit-error histogram
+    rng: jax.Array  # (2,) uint32 key data (reserved for stochastic layers; carried for resume)
+
+
+def make_optimizer(cfg) -> optax.GradientTransformation:
+    """Adam with a fixed learning rate (the paper: 2e-4, no schedule, no weight decay)."""
+    return optax.adam(cfg.optim.learning_rate, b1=cfg.optim.b1, b2=cfg.optim.b2, eps=cfg.optim.eps)
+
+
+def net_config(cfg) -> model.NetConfig:
+    return model.NetConfig(bits=cfg.net.bits, radix=cfg.net.radix, base_width=cfg.net.base_width,
+                           blocks=tuple(cfg.net.blocks))
+
+
+def loss_config(cfg) -> losses.LossConfig:
+    return losses.LossConfig(
+        bits=cfg.net.bits, radix=cfg.net.radix, hist_weighting=cfg.loss.hist_weighting,
+        ema=cfg.loss.ema, sharpness=cfg.loss.sharpness, center=cfg.loss.center,
+        code_weight=cfg.loss.code_weight, masked_mean=cfg.loss.masked_mean,
+        mask_target=cfg.loss.mask_target)
+
+
+def make_net(cfg) -> model.ZebraPoseNet:
+    return model.ZebraPoseNet(net_config(cfg), dtype=jnp.dtype(cfg.dtype))
+
+
+def create(cfg, rng: jax.Array, tx: optax.GradientTransformation) -> TrainState:
+    """A fresh state (call under jit to create it directly with the wanted shardings)."""
+    rng_init, rng_loop = jax.random.split(rng)
+    variables = model.init_variables(make_net(cfg), rng_init, cfg.input_size)
+    params = variables["params"]
+    return TrainState(step=jnp.zeros((), jnp.int32), params=params,
+                      batch_stats=variables["batch_stats"], opt_state=tx.init(params),
+                      hist=losses.init_hist(loss_config(cfg)),
+                      rng=jax.random.key_data(rng_loop))
