@@ -125,6 +125,27 @@ class _Logger:
         self.tb.close()
 
 
+def _keep_encoding(cfg, workdir: str, obj_id: int) -> None:
+    """Copy the object's surface encoding into the workdir (the predictor reads it from there);
+    a resumed run must use the very same codes."""
+    import shutil
+
+    from zebrajax import predict, prepare
+
+    src = os.path.join(prepare.codes_dir(cfg), f"obj_{obj_id:06d}.npz")
+    dst = os.path.join(workdir, predict.ENCODING_FILE)
+    if not os.path.isfile(src):
+        raise FileNotFoundError(f"surface encoding not found: {src}")
+    if os.path.isfile(dst):
+        with open(src, "rb") as a, open(dst, "rb") as b:
+            if a.read() != b.read():
+                raise ValueError(f"{src} differs from the encoding this run was trained with "
+                                 f"({dst}); use a new --workdir or restore the old encoding")
+        return
+    shutil.copyfile(src, dst + ".tmp")
+    os.replace(dst + ".tmp", dst)
+
+
 def train_object(cfg, workdir: str, obj_id: int, progress: bool = True) -> dict:
     """Train (or resume) the network of one object.  Returns the last logged metrics."""
     from tqdm import tqdm
@@ -132,6 +153,7 @@ def train_object(cfg, workdir: str, obj_id: int, progress: bool = True) -> dict:
     from zebrajax import data
 
     os.makedirs(workdir, exist_ok=True)
+    _keep_encoding(cfg, workdir, obj_id)
     mesh = sharding.make_mesh()
     gbatch = config_lib.batch_size(cfg)
     sharding.check_batch_size(gbatch, mesh)

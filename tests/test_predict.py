@@ -1,0 +1,130 @@
+"""predict: the full inference path (crop -> outputs -> device lookup -> inverse mapping -> PnP
+callback) recovers a known pose when the network is replaced by the exact rendered code map."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from zebrajax import demo, encoding, metrics, pnp, predict, render, transforms
+
+K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
+
+
+@pytest.fixture(scope="module")
+def enc():
+    return encoding.encode_mesh(demo.demo_mesh(1), bits=16, seed=0)
+
+
+def _render(enc, R, t, size=(640, 480)):
+    with render.Renderer(*size) as r:
+        r.add_code_model("o", enc.vertices, enc.faces, enc.face_codes)
+        codes, _ = r.render_codes("o", R, t, K)
+    return codes
+
+
+def oracle(code_map, bits):
+    """An apply_fn that crops the ground-truth code map with the affine actually applied."""
+
+    def apply_fn(images, crops):
+        s = images.shape[1] // 2
+        masks, logits = [], []
+        for A in np.asarray(crops):
+            c = transforms.warp_labels(code_map, A, s, fill=-1)
+            masks.append(np.where(c >= 0, 10.0, -10.0))
+            b = ((np.maximum(c, 0)[..., None] >> np.arange(bits - 1, -1, -1)) & 1).astype(np.float32)
+            logits.append((2 * b - 1) * 10.0)
+        return jnp.asarray(np.stack(masks), jnp.float32), jnp.asarray(np.stack(logits), jnp.float32)
+
+    return apply_fn
+
+
+def _bbox(code_map):
+    ys, xs = np.nonzero(code_map >= 0)
+    return np.array([xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()], float)
+
+
+def _pose(seed, t):
+    R = trimesh.transformations.random_rotation_matrix(np.random.default_rng(seed).random(3))[:3, :3]
+    return R, np.asarray(t, float)
+
+
+@pytest.mark.parametrize("method", ["crop_square_resize", "crop_resize"])
+@pytest.mark.parametrize("case", ["centre", "wide_box", "tall_box", "border"])
+def test_code_map_oracle_recovers_the_pose(enc, method, case):
+    t = {"centre": [10, -20, 650], "wide_box": [0, 0, 600], "tall_box": [0, 0, 600],
+         "border": [-290, -185, 600]}[case]
+    R, t = _pose(3, t)
+    code_map = _render(enc, R, t)
+    box = _bbox(code_map)
+    if case == "wide_box":
+        box = box + [-40, 0, 80, 0]  # non-square detections around the object
+    elif case == "tall_box":
+        box = box + [0, -30, 0, 60]
+    if case == "border":
+        assert box[0] < 5 or box[1] < 5  # the object touches the border: the crop leaves the image
+    pred = predict.Predictor(oracle(code_map, 16), enc, input_size=256, crop_method=method)
+    (pose,) = pred.predict(np.zeros((480, 640, 3), np.uint8), K, [box])
+    assert pose.ok, pose.reason
+    assert metrics.re(pose.R, R) < 0.1
+    assert metrics.te(pose.t, t) < 1.0
+    assert pose.inliers > 0.9 * pose.correspondences
+
+
+def test_ignore_bits_uses_prefix_tables(enc):
+    R, t = _pose(5, [0, 0, 600])
+    code_map = _render(enc, R, t)
+    pred = predict.Predictor(oracle(code_map, 16), enc)
+    errs = []
+    diameter = float(np.linalg.norm(np.ptp(enc.vertices, axis=0)))
+    for k in (0, 6, 10):
+        (p,) = pred.predict(np.zeros((480, 640, 3), np.uint8), K, [_bbox(code_map)], ignore_bits=k)
+        assert p.ok
+        errs.append(metrics.add(p.R, p.t, R, t, enc.vertices))
+    # 10 bits still pass ADD at 0.1 x diameter (paper Fig. 4b); fewer bits, coarser poses.
+    assert errs[0] < 1.0 and errs[1] < 0.1 * diameter
+    assert errs[2] > errs[1] > errs[0]
+
+
+def test_failures_are_flags_not_exceptions(enc):
+    empty = np.full((480, 640), -1, np.int32)
+    pred = predict.Predictor(oracle(empty, 16), enc)
+    poses = pred.predict(np.zeros((480, 640, 3), np.uint8), K, [[100, 100, 50, 50], [0, 0, 10, 10]],
+                         scores=[0.9, 0.1])
+    assert [p.ok for p in poses] == [False, False]
+    assert poses[0].reason == "empty mask" and poses[0].score == 0.9
+    assert pred.predict(np.zeros((480, 640, 3), np.uint8), K, np.zeros((0, 4))) == []
+
+
+def test_solvers_agree_and_are_deterministic():
+    rng = np.random.default_rng(0)
+    P = rng.uniform(-60, 60, (1500, 3))
+    R, t = _pose(1, [20, -10, 700])
+    uv = metrics.project(K, metrics.transform_points(R, t, P))
+    uv[:450] += rng.uniform(-60, 60, (450, 2))  # 30 % outliers
+    uv[450:] += rng.normal(0, 0.3, (1050, 2))
+    for name in pnp.SOLVERS:
+        cfg = pnp.SolverConfig(name=name, iterations=150 if name == "ransac_epnp" else 400)
+        R1, t1, n1, r1 = pnp.solve_host(P, uv, K, cfg)
+        R2, t2, n2, r2 = pnp.solve_host(P, uv, K, cfg)
+        assert r1 == 0 and n1 > 900, name
+        assert metrics.re(R1, R) < 0.1 and metrics.te(t1, t) < 1.5, name
+        np.testing.assert_array_equal(R1, R2)
+        np.testing.assert_array_equal(t1, t2)
+    R3, t3, n3, r3 = pnp.solve_host(P[:4], uv[:4], K)
+    assert r3 == 1 and pnp.FAIL_REASONS[r3] == "too few correspondences"
+
+
+def test_callback_under_jit_and_vmap():
+    import jax
+
+    rng = np.random.default_rng(1)
+    P = rng.uniform(-60, 60, (2, 300, 3)).astype(np.float32)
+    R, t = _pose(2, [0, 0, 500])
+    uv = np.stack([metrics.project(K, metrics.transform_points(R, t, p)) for p in P]).astype(np.float32)
+    valid = np.ones((2, 300), bool)
+    valid[1] = False  # the second ROI is empty: ok=False, no exception
+    f = jax.jit(jax.vmap(lambda a, b, v: pnp.solve_pnp(a, b, v, jnp.asarray(K, jnp.float32))))
+    Rs, ts, ns, reasons = f(P, uv, valid)
+    assert int(reasons[0]) == 0 and metrics.re(np.asarray(Rs[0]), R) < 0.05
+    assert int(reasons[1]) == 1 and int(ns[1]) == 0

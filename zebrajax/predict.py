@@ -1,0 +1,246 @@
+"""The public inference API.
+
+    from zebrajax import predict
+    predictor = predict.load("runs/ycbv/obj_000002")          # a training workdir (or checkpoint)
+    poses = predictor.predict(image_rgb, K, boxes)             # boxes: (N, 4) x, y, w, h px
+    for p in poses:
+        if p.ok:
+            print(p.R, p.t, p.score, p.inliers)
+        else:
+            print("no pose:", p.reason)
+
+Per box: crop (the padded box, the training crop method), the network (jitted, on a batch of
+ROIs), then - also jitted - the code -> 3D lookup and the exact inverse pixel mapping on device,
+and PnP by OpenCV through ``jax.pure_callback``.  Nothing raises for an empty mask or too few
+points: that pose has ``ok=False`` and a ``reason``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from functools import partial
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from zebrajax import encoding as encoding_lib
+from zebrajax import pnp, transforms
+
+ENCODING_FILE = "encoding.npz"  # the object's surface encoding, copied into each workdir
+
+
+@dataclasses.dataclass(frozen=True)
+class Pose:
+    """One estimate: R (3, 3) and t (3,) mm, model -> camera."""
+
+    R: np.ndarray
+    t: np.ndarray
+    score: float  # the detection score when given, else the inlier fraction
+    inliers: int
+    correspondences: int
+    ok: bool
+    reason: str = ""
+
+
+def _bucket(n: int) -> int:
+    """Pad ROI batches to powers of two so few shapes are compiled."""
+    b = 1
+    while b < n:
+        b *= 2
+    return b
+
+
+class Predictor:
+    """Network + surface encoding + settings of one object.
+
+    Args:
+      apply_fn: (images (B, S, S, 3) uint8 RGB, crops (B, 2, 3) affines full image -> output
+        map) -> (mask logits (B, s, s), code logits); :func:`load` builds it from a checkpoint
+        (the network ignores the affines).  ``--codes-from-labels`` evaluation and tests pass
+        functions that crop ground-truth code maps with the affines instead.
+      encoding: the object's :class:`zebrajax.encoding.SurfaceEncoding`.
+      input_size, crop_method, padding, radix: as in training.
+      obj_id: the object.  config: the training config as a dict (may be empty).
+    """
+
+    def __init__(self, apply_fn: Callable, encoding: encoding_lib.SurfaceEncoding, *,
+                 input_size: int = 256, crop_method: str = "crop_square_resize",
+                 padding: float = 1.5, radix: int = 2, obj_id: int = 0, config: dict | None = None,
+                 variables=None, net=None, input_bgr: bool = False):
+        self.apply_fn = apply_fn
+        self.encoding = encoding
+        self.input_size = int(input_size)
+        self.crop_method = crop_method
+        self.padding = float(padding)
+        self.radix = int(radix)
+        self.obj_id = int(obj_id)
+        self.config = config or {}
+        self.variables = variables
+        self.net = net
+        self.input_bgr = input_bgr
+        self._post = {}
+
+    @property
+    def bits(self) -> int:
+        return self.encoding.bits
+
+    def crops(self, image: np.ndarray, boxes) -> tuple[np.ndarray, np.ndarray]:
+        """ROIs (N, S, S, 3) uint8 and their affines (N, 2, 3) full image -> output map."""
+        img = np.asarray(image)
+        if img.ndim == 2:
+            img = np.repeat(img[:, :, None], 3, axis=2)
+        h, w = img.shape[:2]
+        rois, affines = [], []
+        for b in np.asarray(boxes, np.float64).reshape(-1, 4):
+            box = transforms.pad_box(b, self.padding)
+            a_in = transforms.crop_affine(box, self.input_size, self.crop_method, (w, h))
+            a_out = transforms.crop_affine(box, self.input_size // 2, self.crop_method, (w, h))
+            rois.append(transforms.warp_image(img, a_in, self.input_size))
+            affines.append(a_out)
+        return np.stack(rois), np.stack(affines).astype(np.float32)
+
+    def raw_outputs(self, rois) -> tuple[np.ndarray, np.ndarray]:
+        """Mask and code logits of a batch of ROIs.
+
+        For a network loaded from a checkpoint, ``rois`` are (B, S, S, 3) uint8 RGB crops, or
+        float32 crops already normalised the way the network expects (for comparing outputs
+        with another implementation).
+        """
+        rois = np.asarray(rois)
+        if rois.dtype != np.uint8 and self.net is not None:
+            out = _apply_normalised(self.net, self.variables, jnp.asarray(rois, jnp.float32))
+            return np.asarray(out["mask"]), np.asarray(out["codes"])
+        mask, codes = self.apply_fn(jnp.asarray(rois), None)
+        return np.asarray(mask), np.asarray(codes)
+
+    def _postprocess(self, solver: pnp.SolverConfig, ignore_bits: int):
+        """The jitted lookup + PnP of a ROI batch, keeping the first bits - ignore_bits bits."""
+        key = (solver, ignore_bits)
+        if key not in self._post:
+            s = self.radix.bit_length() - 1
+            kept_digits = (self.bits - ignore_bits) // s
+            table = jnp.asarray(self.encoding.table(self.bits - ignore_bits))
+            bits, radix = self.bits - ignore_bits, self.radix
+
+            def post(mask, codes, crops, K):
+                codes = codes[..., :kept_digits] if radix == 2 else codes[..., :kept_digits, :]
+
+                def one(m, c, a):
+                    p3, p2, v = pnp.correspondences(m, c, a, table, bits, radix)
+                    R, t, n, reason = pnp.solve_pnp(p3, p2, v, K, solver)
+                    return R, t, n, reason, jnp.sum(v)
+
+                return jax.vmap(one)(mask, codes, crops)
+
+            self._post[key] = jax.jit(post)
+        return self._post[key]
+
+    def predict(self, image: np.ndarray, K: np.ndarray, boxes, scores=None,
+                solver: str | pnp.SolverConfig = "ransac_epnp", ignore_bits: int = 0) -> list[Pose]:
+        """Poses for the boxes of one image.
+
+        Args:
+          image: (H, W, 3) uint8 RGB (or (H, W) gray).  K: (3, 3) the image's intrinsics.
+          boxes: (N, 4) [x, y, w, h] px (BOP convention).  scores: (N,) detection scores.
+          solver: a name of :data:`zebrajax.pnp.SOLVERS` or a :class:`zebrajax.pnp.SolverConfig`.
+          ignore_bits: use only the first ``bits - ignore_bits`` bits (the paper's Fig. 4b).
+        """
+        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+        n = len(boxes)
+        if n == 0:
+            return []
+        if not 0 <= ignore_bits < self.bits:
+            raise ValueError(f"ignore_bits must be in [0, {self.bits}), got {ignore_bits}")
+        if self.radix != 2 and ignore_bits % (self.radix.bit_length() - 1):
+            raise ValueError(f"ignore_bits must drop whole radix-{self.radix} digits")
+        cfg = solver if isinstance(solver, pnp.SolverConfig) else pnp.SolverConfig(name=solver)
+        rois, affines = self.crops(image, boxes)
+        nb = _bucket(n)
+        pad = nb - n
+        if pad:
+            rois = np.concatenate([rois, np.zeros((pad,) + rois.shape[1:], rois.dtype)])
+            affines = np.concatenate([affines, np.repeat(affines[:1], pad, 0)])
+        mask, codes = self.apply_fn(jnp.asarray(rois), affines)
+        R, t, inl, reason, ncorr = self._postprocess(cfg, ignore_bits)(
+            mask, codes, jnp.asarray(affines), jnp.asarray(K, jnp.float32))
+        R, t, inl, reason, ncorr = (np.asarray(x) for x in (R, t, inl, reason, ncorr))
+        out = []
+        for i in range(n):
+            ok = int(reason[i]) == 0
+            nc = int(ncorr[i])
+            if scores is not None:
+                score = float(np.asarray(scores).reshape(-1)[i])
+            else:
+                score = float(inl[i]) / nc if nc else 0.0
+            out.append(Pose(R=R[i].astype(np.float64), t=t[i].astype(np.float64), score=score,
+                            inliers=int(inl[i]), correspondences=nc, ok=ok,
+                            reason="" if ok else ("empty mask" if nc == 0 else
+                                                  pnp.FAIL_REASONS[int(reason[i])])))
+        return out
+
+
+@partial(jax.jit, static_argnums=(0,))
+def _apply_normalised(net, variables, x):
+    return net.apply(variables, x, train=False)
+
+
+def _resolve_workdir(path: str) -> str:
+    """A training workdir (holding checkpoints/) from a workdir, its checkpoints/ or a step dir."""
+    path = os.path.abspath(os.fspath(path))
+    for cand in (path, os.path.dirname(path), os.path.dirname(os.path.dirname(path))):
+        if os.path.isdir(os.path.join(cand, "checkpoints")):
+            return cand
+    raise FileNotFoundError(f"no zebrajax checkpoint found at {path} (expected a training workdir "
+                            "with checkpoints/, e.g. runs/ycbv/obj_000002)")
+
+
+def load(workdir_or_checkpoint: str, step: int | None = None) -> Predictor:
+    """A :class:`Predictor` from a training workdir (the newest checkpoint, or ``step``), a
+    ``checkpoints/`` folder or one checkpoint step folder (its step is used)."""
+    import ml_collections
+
+    from zebrajax import checkpoint, train, train_state
+
+    path = os.path.abspath(os.fspath(workdir_or_checkpoint))
+    workdir = _resolve_workdir(path)
+    if step is None and os.path.basename(path).isdigit():
+        step = int(os.path.basename(path))
+    cfg_json = checkpoint.read_config(workdir)
+    if cfg_json is None:
+        raise FileNotFoundError(f"{workdir}/checkpoints holds no finished checkpoint")
+    cfg = ml_collections.ConfigDict(cfg_json)
+    tx = train_state.make_optimizer(cfg)
+    template = jax.eval_shape(partial(train_state.create, cfg, tx=tx), jax.random.key(0))
+    mngr = checkpoint.manager(workdir)
+    try:
+        restored = checkpoint.restore(mngr, template, step)
+    finally:
+        mngr.close()
+    state = restored[0]
+    enc_path = os.path.join(workdir, ENCODING_FILE)
+    if not os.path.isfile(enc_path):
+        raise FileNotFoundError(f"{enc_path}: the surface encoding of this model is missing")
+    enc = encoding_lib.load(enc_path)
+    if enc.bits != cfg.net.bits:
+        raise ValueError(f"{enc_path} has {enc.bits} bits, the network {cfg.net.bits}")
+    net = train_state.make_net(cfg)
+    variables = {"params": state.params, "batch_stats": state.batch_stats}
+    bgr = bool(cfg.input_bgr)
+
+    @jax.jit
+    def _net(images):
+        out = net.apply(variables, train.normalize_images(images, bgr), train=False)
+        return out["mask"], out["codes"]
+
+    def apply_fn(images, crops):
+        del crops  # the network sees the crops only
+        return _net(images)
+
+    obj = os.path.basename(workdir)
+    obj_id = int(obj.split("_")[-1]) if obj.startswith("obj_") else int(cfg.objects[0])
+    return Predictor(apply_fn, enc, input_size=cfg.input_size, crop_method=cfg.crop_method,
+                     padding=cfg.padding, radix=cfg.net.radix, obj_id=obj_id, config=cfg_json,
+                     variables=variables, net=net, input_bgr=bgr)
