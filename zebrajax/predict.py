@@ -139,7 +139,8 @@ class Predictor:
         return self._post[key]
 
     def predict(self, image: np.ndarray, K: np.ndarray, boxes, scores=None,
-                solver: str | pnp.SolverConfig = "ransac_epnp", ignore_bits: int = 0) -> list[Pose]:
+                solver: str | pnp.SolverConfig = "ransac_epnp", ignore_bits: int = 0,
+                timings: dict | None = None) -> list[Pose]:
         """Poses for the boxes of one image.
 
         Args:
@@ -147,7 +148,11 @@ class Predictor:
           boxes: (N, 4) [x, y, w, h] px (BOP convention).  scores: (N,) detection scores.
           solver: a name of :data:`zebrajax.pnp.SOLVERS` or a :class:`zebrajax.pnp.SolverConfig`.
           ignore_bits: use only the first ``bits - ignore_bits`` bits (the paper's Fig. 4b).
+          timings: if a dict, filled with the seconds of "crop_network_s" and
+            "postprocess_pnp_s" and the raw "outputs" (mask logits, code logits, affines) of the
+            boxes, as NumPy arrays.
         """
+        import time
         boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
         n = len(boxes)
         if n == 0:
@@ -157,6 +162,7 @@ class Predictor:
         if self.radix != 2 and ignore_bits % (self.radix.bit_length() - 1):
             raise ValueError(f"ignore_bits must drop whole radix-{self.radix} digits")
         cfg = solver if isinstance(solver, pnp.SolverConfig) else pnp.SolverConfig(name=solver)
+        t0 = time.perf_counter()
         rois, affines = self.crops(image, boxes)
         nb = _bucket(n)
         pad = nb - n
@@ -164,9 +170,15 @@ class Predictor:
             rois = np.concatenate([rois, np.zeros((pad,) + rois.shape[1:], rois.dtype)])
             affines = np.concatenate([affines, np.repeat(affines[:1], pad, 0)])
         mask, codes = self.apply_fn(jnp.asarray(rois), affines)
+        mask, codes = jax.block_until_ready((mask, codes))
+        t1 = time.perf_counter()
         R, t, inl, reason, ncorr = self._postprocess(cfg, ignore_bits)(
             mask, codes, jnp.asarray(affines), jnp.asarray(K, jnp.float32))
         R, t, inl, reason, ncorr = (np.asarray(x) for x in (R, t, inl, reason, ncorr))
+        if timings is not None:
+            timings["crop_network_s"] = t1 - t0
+            timings["postprocess_pnp_s"] = time.perf_counter() - t1
+            timings["outputs"] = (np.asarray(mask)[:n], np.asarray(codes)[:n], affines[:n])
         out = []
         for i in range(n):
             ok = int(reason[i]) == 0

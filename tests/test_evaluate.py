@@ -1,0 +1,79 @@
+"""evaluate: the real LM-O geometry check, detection files, the network path end to end."""
+
+import json
+import pathlib
+import shutil
+
+import numpy as np
+import pytest
+
+from zebrajax import config, evaluate, predict, train
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_real_lmo_geometry_with_ground_truth_codes(lmo_root, tmp_path):
+    """With ground-truth code maps in place of the network, every LM-O test instance with
+    visib_fract > 0.1 of the 10 real images passes ADD(-S) (real cameras, real meshes)."""
+    data = tmp_path / "lmo"
+    shutil.copytree(lmo_root, data)
+    cfg = config.load(str(ROOT / "experiments" / "lmo.py"), [f"dataset_root={data}"])
+    res = evaluate.run(cfg, str(tmp_path / "run"), codes_from_labels=True, progress=False)
+    assert res["mean"]["instances"] == 79
+    for obj, v in res["objects"].items():
+        assert v["add_s_recall"] == 1.0, (obj, v)
+        assert v["failed"] == 0
+    out = tmp_path / "run" / "eval_test_labels"
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["mean"]["add_s_recall"] == 1.0 and saved["symmetric_obj_ids"] == [10, 11]
+    csv = (out / "zebrajax_lmo-test.csv").read_text().splitlines()
+    assert csv[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(csv) == 1 + 79
+    assert list((out / "pictures").glob("*_pose.png"))
+
+
+def test_detection_formats(lmo_root):
+    det_dir = lmo_root.parent.parent / "lmo-detections"
+    if not det_dir.is_dir():
+        pytest.skip(f"shared LM-O detections not found at {det_dir}; skipping")
+    bop22 = evaluate.load_detections(str(det_dir / "maskrcnn_pbr_bop22_lmo-test_subset.json"))
+    legacy = evaluate.load_detections(str(det_dir / "faster_rcnn_legacy_lmo-test_subset.json"))
+    ims = {(2, i) for i in (3, 72, 156, 263, 368, 476, 571, 750, 801, 903)}
+    assert set(bop22) == ims and set(legacy) == ims
+    # The Mask R-CNN file also detects LM objects that are not in LM-O (bop-format.md §9.1).
+    assert {d[0] for v in bop22.values() for d in v} - {1, 5, 6, 8, 9, 10, 11, 12}
+    for v in legacy.values():
+        for obj, box, score in v:
+            assert box.shape == (4,) and box[2] > 0 and 0 <= score <= 1
+
+
+def test_detections_and_errors_name_the_file(tmp_path):
+    p = tmp_path / "d.json"
+    p.write_text(json.dumps([{"scene_id": 1, "image_id": 2, "category_id": 3, "bbox": [1, 2, 3, 4],
+                              "score": 0.5}]))
+    d = evaluate.load_detections(str(p))
+    assert d[(1, 2)][0][0] == 3 and d[(1, 2)][0][1].tolist() == [1, 2, 3, 4]
+    p.write_text(json.dumps([{"scene_id": 1}]))
+    with pytest.raises(ValueError, match="d.json: detection 0"):
+        evaluate.load_detections(str(p))
+
+
+def test_network_path_end_to_end(tmp_path):
+    """Train a tiny network a few steps, then predict.load + evaluate write every output."""
+    from tests.test_train import _cfg
+
+    cfg = _cfg(tmp_path / "data", ["num_steps=3", "checkpoint_every=3", "log_every=3",
+                                   "synthetic.test_images=3", "test_split=test"])
+    train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)
+    pred = predict.load(str(tmp_path / "run" / "obj_000001"))
+    assert pred.bits == 8 and pred.input_size == 32
+    rois = np.zeros((2, 32, 32, 3), np.uint8)
+    mask, codes = pred.raw_outputs(rois)
+    assert mask.shape == (2, 16, 16) and codes.shape == (2, 16, 16, 8)
+    res = evaluate.run(cfg, str(tmp_path / "run"), progress=False)
+    v = res["objects"]["1"]
+    assert v["instances"] > 0 and 0 <= v["add_s_recall"] <= 1
+    assert v["per_bit_error"] is not None and len(v["per_bit_error"]) == 8
+    out = tmp_path / "run" / "eval_test"
+    assert (out / "results.json").is_file() and (out / "results.csv").is_file()
+    assert (out / "pictures" / "per_bit_error.png").is_file()
+    assert list((out / "pictures").glob("*_bits.png"))
