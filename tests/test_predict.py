@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from zebrajax import demo, encoding, metrics, pnp, predict, render, transforms
+from zebrajax import demo, encoding, evaluate, metrics, pnp, predict, render
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 
@@ -25,18 +25,7 @@ def _render(enc, R, t, size=(640, 480)):
 
 def oracle(code_map, bits):
     """An apply_fn that crops the ground-truth code map with the affine actually applied."""
-
-    def apply_fn(images, crops):
-        s = images.shape[1] // 2
-        masks, logits = [], []
-        for A in np.asarray(crops):
-            c = transforms.warp_labels(code_map, A, s, fill=-1)
-            masks.append(np.where(c >= 0, 10.0, -10.0))
-            b = ((np.maximum(c, 0)[..., None] >> np.arange(bits - 1, -1, -1)) & 1).astype(np.float32)
-            logits.append((2 * b - 1) * 10.0)
-        return jnp.asarray(np.stack(masks), jnp.float32), jnp.asarray(np.stack(logits), jnp.float32)
-
-    return apply_fn
+    return evaluate.label_apply_fn(code_map, bits)
 
 
 def _bbox(code_map):

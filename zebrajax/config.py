@@ -53,6 +53,7 @@ def base() -> ml_collections.ConfigDict:
     c.synthetic.min_objects = 3
     c.synthetic.max_objects = 6
     c.synthetic.workers = 1
+    c.synthetic.views = "sphere"  # "sphere" (uniform rotations) or "upper" (upright objects)
     # ---- network
     c.net = ml_collections.ConfigDict()
     c.net.bits = 16  # code length d

@@ -53,6 +53,7 @@ class SynthConfig:
     jpg_quality: int = 95
     images_per_scene: int = 1000
     background_dir: str = ""
+    views: str = "sphere"  # "sphere": uniform rotations; "upper": from above (elevation 15-85 deg)
 
 
 # --------------------------------------------------------------------------------------------
@@ -189,6 +190,22 @@ def _random_rotation(rng) -> np.ndarray:
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
+def _upper_view_rotation(rng) -> np.ndarray:
+    """Model -> camera rotation seen from the upper hemisphere of the model (z up): elevation
+    U[15, 85] deg, azimuth U[0, 360), roll U[-15, 15] deg about the optical axis."""
+    el = np.radians(rng.uniform(15, 85))
+    az = rng.uniform(0, 2 * np.pi)
+    roll = np.radians(rng.uniform(-15, 15))
+    d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])  # to the camera
+    z = -d  # the optical axis, in model coordinates
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)  # image "down" is model -z (roughly)
+    R = np.stack([x, y, z])  # rows: camera axes in model coordinates
+    c, s = np.cos(roll), np.sin(roll)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ R
+
+
 def sample_scene(rng, obj_ids: list[int], diameters: dict[int, float], cfg: SynthConfig):
     """Objects and poses of one image: list of (obj_id, R (3, 3), t (3,) mm)."""
     K = np.asarray(cfg.K, np.float64).reshape(3, 3)
@@ -207,7 +224,8 @@ def sample_scene(rng, obj_ids: list[int], diameters: dict[int, float], cfg: Synt
         v = cv + rng.normal(0, cfg.spread) * cfg.height
         x = (u - K[0, 2]) * z / K[0, 0]
         y = (v - K[1, 2]) * z / K[1, 1]
-        out.append((int(obj_id), _random_rotation(rng), np.array([x, y, z])))
+        R = _upper_view_rotation(rng) if cfg.views == "upper" else _random_rotation(rng)
+        out.append((int(obj_id), R, np.array([x, y, z])))
     return out
 
 
@@ -431,6 +449,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--images-per-scene", type=int, default=1000)
     p.add_argument("--rgb-format", choices=["jpg", "png"], default="jpg")
     p.add_argument("--backgrounds", default="", help="folder of background images")
+    p.add_argument("--views", choices=["sphere", "upper"], default="sphere",
+                   help="uniform rotations, or views from the upper hemisphere (objects upright)")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--backend", default=None, choices=["egl", "osmesa"])
     args = p.parse_args(argv)
@@ -443,7 +463,8 @@ def main(argv: list[str] | None = None) -> int:
         kw["K"] = (f, 0.0, args.width / 2, 0.0, f, args.height / 2, 0.0, 0.0, 1.0)
     cfg = SynthConfig(width=args.width, height=args.height, min_objects=args.min_objects,
                       max_objects=args.max_objects, images_per_scene=args.images_per_scene,
-                      rgb_format=args.rgb_format, background_dir=args.backgrounds, **kw)
+                      rgb_format=args.rgb_format, background_dir=args.backgrounds,
+                      views=args.views, **kw)
     objects = {int(x) for x in args.objects.split(",") if x.strip()} or None
     try:
         stats = synthesize(args.models, args.out, args.images, args.split, args.seed, cfg, objects,

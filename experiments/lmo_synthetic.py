@@ -1,0 +1,45 @@
+"""CPU-budget LM-O: train on zebrajax-synthesized scenes of the real LM-O meshes.
+
+    python -m zebrajax.train experiments/lmo_synthetic.py synthetic.models=BOP/lmo/models
+    # held-out synthetic scenes:
+    python -m zebrajax.evaluate experiments/lmo_synthetic.py --workdir runs/lmo_synthetic
+    # the real LM-O test images with real detections (a copy of BOP's lmo, or the 10-image subset):
+    python -m zebrajax.evaluate experiments/lmo_synthetic.py --workdir runs/lmo_synthetic \\
+        dataset_root=BOP/lmo --detections lmo-detections/maskrcnn_pbr_bop22_lmo-test_subset.json
+
+No BOP images are needed for training: scenes of all 8 LM-O objects (so they occlude each other)
+are synthesized from the meshes, and one network is trained for the driller (obj 8) at CPU size.
+This measures the pipeline on a CPU, not the paper's accuracy (that needs train_pbr / train_real
+and 380k full-size steps on a GPU).
+"""
+
+import os
+
+from zebrajax import config
+
+
+def get_config(arg=None):
+    c = config.base()
+    c.name = "lmo_synthetic"
+    c.dataset = "lmo"
+    c.dataset_root = "runs/lmo_synthetic_data"
+    c.objects = (8,)
+    c.train_splits = ("train_pbr",)
+    c.split_batch = (16,)
+    c.synthetic.models = os.path.join(os.environ.get("ZEBRAJAX_BOP_ROOT", "bop"), "lmo", "models")
+    c.synthetic.images = 800
+    c.synthetic.test_images = 60
+    c.synthetic.width = 640
+    c.synthetic.height = 480
+    c.synthetic.min_objects = 3
+    c.synthetic.max_objects = 6
+    c.input_size = 96
+    c.net.bits = 10
+    c.net.base_width = 16
+    c.net.blocks = (1, 1, 1, 1)
+    c.optim.learning_rate = 1e-3
+    c.num_steps = 1500
+    c.num_workers = 1
+    c.log_every = 25
+    c.checkpoint_every = 250
+    return c
