@@ -2,9 +2,9 @@
 
     python -m zebrajax.train experiments/quickstart.py
 
-Synthesizes training and held-out scenes of the demo objects (zebrajax.demo) into
-runs/quickstart_data, encodes the object (8-bit codes), renders its code maps, and trains a
-small network (width 16, one block per stage, 64x64 crops) on the CPU.
+Synthesizes training and held-out scenes of the demo objects (zebrajax.demo), upright and seen
+from above, into runs/quickstart_data_v2, encodes object 1 (8-bit codes), renders its code maps,
+and trains a small network (width 16, one block per stage, 64x64 crops) on the CPU.
 """
 
 from zebrajax import config
@@ -14,23 +14,24 @@ def get_config(arg=None):
     c = config.base()
     c.name = "quickstart"
     c.dataset = "demo"
-    c.dataset_root = "runs/quickstart_data"
+    c.dataset_root = "runs/quickstart_data_v2"
     c.objects = (1,)
     c.train_splits = ("train_pbr",)
     c.split_batch = (16,)
     c.synthetic.demo = True
-    c.synthetic.images = 400
+    c.synthetic.images = 600
     c.synthetic.test_images = 40
     c.synthetic.width = 320
     c.synthetic.height = 240
     c.synthetic.min_objects = 2
     c.synthetic.max_objects = 4
+    c.synthetic.views = "upper"  # upright objects seen from above (train and held-out alike)
     c.input_size = 64
     c.net.bits = 8
     c.net.base_width = 16
     c.net.blocks = (1, 1, 1, 1)
     c.optim.learning_rate = 1e-3
-    c.num_steps = 1500
+    c.num_steps = 1200
     c.num_workers = 1
     c.log_every = 25
     c.checkpoint_every = 250

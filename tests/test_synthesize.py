@@ -115,3 +115,12 @@ def test_cli_errors(tmp_path, capsys):
     assert synthesize.main(["--models", str(tmp_path / "none"), "--out", str(tmp_path / "o"),
                             "--images", "1"]) == 2
     assert "models folder not found" in capsys.readouterr().err
+
+
+def test_resume_with_other_settings_is_an_error(tmp_path):
+    synthesize.synthesize(None, str(tmp_path), 1, seed=3, cfg=CFG, demo=True, progress=False)
+    import dataclasses
+
+    other = dataclasses.replace(CFG, views="upper")
+    with pytest.raises(ValueError, match="other settings"):
+        synthesize.synthesize(None, str(tmp_path), 2, seed=3, cfg=other, demo=True, progress=False)

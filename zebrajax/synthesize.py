@@ -371,7 +371,16 @@ def synthesize(models_dir: str | None, out: str, images: int, split: str = "trai
               "natural_backgrounds": len(_natural_images(cfg.background_dir)),
               "pixel_center": "opencv"}
     os.makedirs(os.path.join(out, split), exist_ok=True)
-    _write_json(os.path.join(out, split, "synthesis.json"), record)
+    rec_path = os.path.join(out, split, "synthesis.json")
+    if os.path.isfile(rec_path):  # resuming: the images written so far must come from these settings
+        old = bop.load_json(rec_path)
+        same = {k: old.get(k) for k in ("seed", "objects", "config", "natural_backgrounds")}
+        new = json.loads(json.dumps({k: record[k] for k in same}))
+        if same != new:
+            raise ValueError(f"{rec_path}: this split was synthesized with other settings "
+                             f"({old.get('config')}, seed {old.get('seed')}); delete "
+                             f"{os.path.join(out, split)} or write to another --out")
+    _write_json(rec_path, record)
 
     # Existing scenes: keep what is written (resume).
     scenes: dict[int, dict[str, dict]] = {}

@@ -188,7 +188,11 @@ def train_object(cfg, workdir: str, obj_id: int, progress: bool = True) -> dict:
     t_last, s_last = time.perf_counter(), start
     try:
         for step in range(start, cfg.num_steps):
-            batch = sharding.to_global(next(it), mesh)
+            host_batch = next(it)
+            if jax.process_count() > 1:  # every host builds batch k; each feeds its own rows
+                rows = sharding.process_slice(gbatch)
+                host_batch = {k: v[rows] for k, v in host_batch.items()}
+            batch = sharding.to_global(host_batch, mesh)
             state, metrics, finite = step_fn(state, batch)
             all_finite = all_finite & finite
             done = step + 1
