@@ -4,7 +4,7 @@
 
 Correspondences: the demo object's exact 16-bit code map at a known pose, cropped to 128x128 as
 in training (3-5k mask pixels), with bit noise like a trained network's (bit j flipped with
-probability 0.02 * 1.25**j, so low bits are noisier): ms per ROI for each solver (host call and
+probability min(0.3, 0.01 * 1.25**j), so low bits are noisier): ms per ROI for each solver (host call and
 through the jitted pure_callback), with the pose error.  End to end: ``Predictor.predict`` with
 the full-size paper network (random weights, 256x256 crops) for 1 and 4 ROIs, split into
 crop + network and lookup + PnP.  Prints Markdown tables.
@@ -52,7 +52,7 @@ def main():
     box = transforms.pad_box([xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()], 1.5)
     A = transforms.crop_affine(box, 128, "crop_square_resize")
     c = transforms.warp_labels(code_map, A, 128, fill=-1)
-    flip = rng.random((128, 128, 16)) < 0.02 * 1.25 ** np.arange(16)
+    flip = rng.random((128, 128, 16)) < np.minimum(0.3, 0.01 * 1.25 ** np.arange(16))
     bits = ((np.maximum(c, 0)[..., None] >> np.arange(15, -1, -1)) & 1) ^ flip
     logits = np.where(bits, 10.0, -10.0).astype(np.float32)
     mask = np.where(c >= 0, 10.0, -10.0).astype(np.float32)
