@@ -158,7 +158,8 @@ def _write_png(path: str, rgb: np.ndarray) -> None:
 
 def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=None,
                     solver: str = "ransac_epnp", codes_from_labels: bool = False,
-                    ignore_bits: int = 0, pictures: int = 4, progress: bool = True) -> dict:
+                    ignore_bits: int = 0, pictures: int = 4, progress: bool = True,
+                    labels_dir: str | None = None) -> dict:
     """Evaluate one object on ``cfg.test_split``; returns its result dict."""
     from tqdm import tqdm
 
@@ -174,7 +175,7 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
     symmetric = bool(ds and ds.is_symmetric(obj_id))
     syms = bop.symmetry_transforms(info[obj_id])
     pts = meshes.load_mesh(bop.model_path(os.path.join(root, "models"), obj_id)).vertices
-    labels = prepare.labels_dir(cfg, split)
+    labels = labels_dir or prepare.labels_dir(cfg, split)
     have_labels = os.path.isdir(labels)
     enc = predictor.encoding if predictor is not None else encoding_lib.load(
         os.path.join(prepare.codes_dir(cfg), f"obj_{obj_id:06d}.npz"))
@@ -320,7 +321,8 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ra
     out_dir = out_dir or os.path.join(workdir, f"eval_{split}" + ("_labels" if codes_from_labels else ""))
     os.makedirs(out_dir, exist_ok=True)
     dets = load_detections(detections_path) if detections_path else None
-    if codes_from_labels or labels:  # ground-truth code maps (and masks where missing)
+    labels_dir = None
+    if codes_from_labels:  # ground-truth code maps (and masks where missing)
         from zebrajax import encode
 
         models = encode.find_models(os.path.join(cfg.dataset_root, "models"))
@@ -328,11 +330,25 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ra
                              bits=cfg.net.bits, seed=cfg.seed, progress=progress)
         render_labels.run(cfg.dataset_root, split, prepare.codes_dir(cfg),
                           prepare.labels_dir(cfg, split), objects=set(cfg.objects), progress=progress)
+    elif labels:
+        # Ground truth in the trained models' own codes, kept with the results (the dataset may
+        # hold other encodings, or be read-only apart from its masks).
+        import shutil
+
+        codes = os.path.join(out_dir, "codes")
+        os.makedirs(codes, exist_ok=True)
+        for obj_id in cfg.objects:
+            src = os.path.join(workdir, f"obj_{obj_id:06d}", predict.ENCODING_FILE)
+            if os.path.isfile(src):
+                shutil.copyfile(src, os.path.join(codes, f"obj_{obj_id:06d}.npz"))
+        labels_dir = os.path.join(out_dir, f"{split}_codes")
+        render_labels.run(cfg.dataset_root, split, codes, labels_dir, objects=set(cfg.objects),
+                          progress=progress)
     per_obj, rows = {}, []
     for obj_id in cfg.objects:
         pred = None if codes_from_labels else predict.load(os.path.join(workdir, f"obj_{obj_id:06d}"))
         r = evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver, codes_from_labels,
-                            ignore_bits, progress=progress)
+                            ignore_bits, progress=progress, labels_dir=labels_dir)
         per_obj[str(obj_id)] = r["summary"]
         rows += r["bop_rows"]
         with open(os.path.join(out_dir, f"instances_obj{int(obj_id):06d}.json"), "w") as f:
