@@ -10,22 +10,12 @@ objects in BOP layout (as the paper). ``arg="bop"``: pbr only, square crops
 (``config_BOP/lmo``).
 """
 
-import os
-
 from zebrajax import bop, config
 
 
 def get_config(arg=None):
-    c = config.base()
-    c.name = "lmo"
-    c.dataset = "lmo"
-    c.dataset_root = os.path.join(os.environ.get("ZEBRAJAX_BOP_ROOT", "bop"), "lmo")
-    c.objects = bop.DATASETS["lmo"].obj_ids
-    c.train_splits = ("train_real", "train_pbr")
+    c = config.paper("lmo", bop.DATASETS["lmo"].obj_ids)
     c.split_batch = (8, 24)  # second_dataset_ratio 0.75
-    c.crop_method = "crop_resize"  # the paper configs
-    c.num_steps = 380_000
-    c.num_workers = 8
     if arg == "bop":
         c.train_splits = ("train_pbr",)
         c.split_batch = (32,)

@@ -19,13 +19,9 @@ from zebrajax import config
 
 
 def get_config(arg=None):
-    c = config.base()
-    c.name = "lmo_synthetic"
+    c = config.cpu_synthetic("lmo_synthetic", "runs/lmo_synthetic_data")
     c.dataset = "lmo"
-    c.dataset_root = "runs/lmo_synthetic_data"
     c.objects = (8,)
-    c.train_splits = ("train_pbr",)
-    c.split_batch = (16,)
     c.synthetic.models = os.path.join(os.environ.get("ZEBRAJAX_BOP_ROOT", "bop"), "lmo", "models")
     c.synthetic.images = 800
     c.synthetic.test_images = 60
@@ -35,11 +31,5 @@ def get_config(arg=None):
     c.synthetic.max_objects = 6
     c.input_size = 96
     c.net.bits = 10
-    c.net.base_width = 16
-    c.net.blocks = (1, 1, 1, 1)
-    c.optim.learning_rate = 1e-3
     c.num_steps = 1500
-    c.num_workers = 1
-    c.log_every = 25
-    c.checkpoint_every = 250
     return c

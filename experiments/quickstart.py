@@ -11,13 +11,9 @@ from zebrajax import config
 
 
 def get_config(arg=None):
-    c = config.base()
-    c.name = "quickstart"
+    c = config.cpu_synthetic("quickstart", "runs/quickstart_data_v2")
     c.dataset = "demo"
-    c.dataset_root = "runs/quickstart_data_v2"
     c.objects = (1,)
-    c.train_splits = ("train_pbr",)
-    c.split_batch = (16,)
     c.synthetic.demo = True
     c.synthetic.images = 600
     c.synthetic.test_images = 40
@@ -28,16 +24,10 @@ def get_config(arg=None):
     c.synthetic.views = "upper"  # upright objects seen from above (train and held-out alike)
     c.input_size = 64
     c.net.bits = 8
-    c.net.base_width = 16
-    c.net.blocks = (1, 1, 1, 1)
     # The held-out scenes come from the same synthesizer, so the reference's heavy colour
     # augmentation only slows learning here (measured: 5 % -> 10 % ADD(-S) without it, together
     # with the masked mean of the code loss).
     c.augment_color = False
     c.loss.masked_mean = True
-    c.optim.learning_rate = 1e-3
     c.num_steps = 1200
-    c.num_workers = 1
-    c.log_every = 25
-    c.checkpoint_every = 250
     return c

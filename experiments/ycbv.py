@@ -9,22 +9,12 @@ Adam 2e-4 fixed, 256 -> 128, 16-bit codes, histogram-weighted BCE with s = 3, c 
 (13, 16, 19, 20, 21; see zebrajax.bop.DATASETS).
 """
 
-import os
-
 from zebrajax import bop, config
 
 
 def get_config(arg=None):
-    c = config.base()
-    c.name = "ycbv"
-    c.dataset = "ycbv"
-    c.dataset_root = os.path.join(os.environ.get("ZEBRAJAX_BOP_ROOT", "bop"), "ycbv")
-    c.objects = bop.DATASETS["ycbv"].obj_ids
-    c.train_splits = ("train_real", "train_pbr")
+    c = config.paper("ycbv", bop.DATASETS["ycbv"].obj_ids)
     c.split_batch = (4, 28)  # second_dataset_ratio 0.875
-    c.crop_method = "crop_resize"
-    c.num_steps = 380_000
-    c.num_workers = 8
     if arg == "bop":
         c.crop_method = "crop_square_resize"
     elif arg not in (None, "paper"):

@@ -10,20 +10,16 @@ import cv2
 import numpy as np
 import pytest
 
-from zebrajax import bop, data, encode, render_labels, synthesize
+from zebrajax import bop, data
 from zebrajax import transforms as T
+from tests.helpers import synthetic_dataset
 from tests.test_synthesize import CFG
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     """6 images (2 scenes of 3) of the demo objects 1-3 at 320x240, with code maps."""
-    root = tmp_path_factory.mktemp("data_ds")
-    synthesize.synthesize(None, str(root), 6, seed=11, cfg=CFG, demo=True, progress=False)
-    encode.encode_folder(encode.find_models(str(root / "models")), str(root / "zebrajax_codes"),
-                         bits=10, progress=False)
-    render_labels.run(str(root), "train_pbr", progress=False)
-    return root
+    return synthetic_dataset(tmp_path_factory.mktemp("data_ds"), 6, seed=11)
 
 
 def _brute_force(root, split, obj_id, thr):

@@ -1,22 +1,17 @@
 """render_labels: code maps and masks for a BOP split; resume; manifests; real LM-O."""
 
-import os
 import shutil
 
 import numpy as np
 import pytest
 
-from zebrajax import bop, encode, encoding, render, render_labels, synthesize
-from tests.test_synthesize import CFG
+from zebrajax import bop, encode, encoding, render, render_labels
+from tests.helpers import synthetic_dataset
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("ds")
-    synthesize.synthesize(None, str(root), 4, seed=1, cfg=CFG, demo=True, progress=False)
-    encode.encode_folder(encode.find_models(str(root / "models")), str(root / "zebrajax_codes"),
-                         bits=10, progress=False)
-    return root
+    return synthetic_dataset(tmp_path_factory.mktemp("ds"), 4, seed=1, labels=False)
 
 
 def _code_files(root):

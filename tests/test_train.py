@@ -30,7 +30,7 @@ def _cfg(root, extra=()):
 
 def _final_state(cfg, workdir):
     tx = train_state.make_optimizer(cfg)
-    template = jax.eval_shape(partial(train_state.create, cfg, tx=tx), jax.random.key(0))
+    template = train_state.abstract(cfg, tx)
     mngr = checkpoint.manager(workdir)
     state, data_state, cfg_json = checkpoint.restore(mngr, template)
     mngr.close()

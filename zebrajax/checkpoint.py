@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 
-import jax
 import orbax.checkpoint as ocp
 
 
@@ -41,11 +40,6 @@ def restore(mngr: ocp.CheckpointManager, abstract_state, step: int | None = None
         data=ocp.args.JsonRestore(),
         config=ocp.args.JsonRestore()))
     return r["state"], r["data"], r["config"]
-
-
-def abstract(tree):
-    """ShapeDtypeStructs (with shardings) of a pytree, for restoring into the same layout."""
-    return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
 
 
 def read_config(workdir: str) -> dict | None:

@@ -87,6 +87,39 @@ def base() -> ml_collections.ConfigDict:
     return c
 
 
+def paper(dataset: str, objects) -> ml_collections.ConfigDict:
+    """The paper configs (``config_paper/*``): real + pbr batches, ``crop_resize``, 380k steps,
+    data under ``$ZEBRAJAX_BOP_ROOT/{dataset}`` (default ``bop/``).  Experiment files set the
+    dataset's batch split."""
+    c = base()
+    c.name = dataset
+    c.dataset = dataset
+    c.dataset_root = os.path.join(os.environ.get("ZEBRAJAX_BOP_ROOT", "bop"), dataset)
+    c.objects = tuple(objects)
+    c.train_splits = ("train_real", "train_pbr")
+    c.crop_method = "crop_resize"
+    c.num_steps = 380_000
+    c.num_workers = 8
+    return c
+
+
+def cpu_synthetic(name: str, dataset_root: str) -> ml_collections.ConfigDict:
+    """CPU-sized training on synthesized scenes: a width-16 net with one block per stage,
+    batch 16 of one pbr-style split, Adam 1e-3, frequent logs and checkpoints."""
+    c = base()
+    c.name = name
+    c.dataset_root = dataset_root
+    c.train_splits = ("train_pbr",)
+    c.split_batch = (16,)
+    c.net.base_width = 16
+    c.net.blocks = (1, 1, 1, 1)
+    c.optim.learning_rate = 1e-3
+    c.num_workers = 1
+    c.log_every = 25
+    c.checkpoint_every = 250
+    return c
+
+
 def _parse(value: str, current, key: str):
     if isinstance(current, bool):
         v = value.strip().lower()

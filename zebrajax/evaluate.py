@@ -31,6 +31,7 @@ import time
 import numpy as np
 
 from zebrajax import bop, metrics, pnp
+from zebrajax import codes as codes_lib
 
 METHOD = "zebrajax"
 
@@ -79,15 +80,13 @@ def label_apply_fn(code_map: np.ndarray, bits: int):
 
     from zebrajax import transforms
 
-    shifts = np.arange(bits - 1, -1, -1)
-
     def apply_fn(images, crops):
         s = images.shape[1] // 2
         masks, logits = [], []
         for A in np.asarray(crops):
             c = transforms.warp_labels(code_map, A, s, fill=-1)
             masks.append(np.where(c >= 0, 10.0, -10.0))
-            b = ((np.maximum(c, 0)[..., None] >> shifts) & 1).astype(np.float32)
+            b = codes_lib.codes_to_bits(np.maximum(c, 0).astype(np.uint32), bits).astype(np.float32)
             logits.append((2.0 * b - 1.0) * 10.0)
         return jnp.asarray(np.stack(masks), jnp.float32), jnp.asarray(np.stack(logits), jnp.float32)
 
@@ -237,12 +236,12 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
                 g = transforms.warp_labels(gt_map, crops[k], c_log.shape[1], fill=-1)
                 sel = g >= 0
                 if sel.any():
-                    pb = (c_log[k][sel] > 0).astype(int)
-                    gb = (g[sel][:, None] >> np.arange(bits - 1, -1, -1)) & 1
-                    bit_err += (pb[:, :bits] != gb).sum(0)
+                    pb = c_log[k][sel][:, :bits] > 0
+                    gb = codes_lib.codes_to_bits(g[sel].astype(np.uint32), bits)
+                    bit_err += (pb != gb).sum(0)
                     bit_cnt += int(sel.sum())
                 if pics < pictures:
-                    pc = pnp_decode(c_log[k], bits)
+                    pc = codes_lib.bits_to_codes(c_log[k][..., :bits] > 0).astype(np.int64)
                     pc = np.where(m_log[k] > 0, pc, -1)
                     _write_png(os.path.join(out_dir, "pictures", f"obj{obj_id:06d}_{scene_id}_{im_id}_bits.png"),
                                np.repeat(bit_planes_picture(pc, g, bits)[..., None], 3, 2))
@@ -298,11 +297,6 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
         "timing": {k: (v / max(t_stage["images"], 1) if k != "images" else v) for k, v in t_stage.items()},
     }
     return {"summary": summary, "instances": results, "bop_rows": bop_rows}
-
-
-def pnp_decode(code_logits: np.ndarray, bits: int) -> np.ndarray:
-    b = (np.asarray(code_logits)[..., :bits] > 0).astype(np.int64)
-    return (b * (1 << np.arange(bits - 1, -1, -1))).sum(-1)
 
 
 def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ransac_epnp",

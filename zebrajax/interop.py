@@ -61,14 +61,7 @@ def official_name(collection: str, path: tuple[str, ...]) -> str:
     module = _module_key(path[:-1])
     if leaf == "kernel":
         return f"{module}.weight"
-    if collection == "params" and leaf == "bias" and not _is_bn(path):
-        return f"{module}.bias"
-    return f"{module}.{_BN[leaf]}"
-
-
-def _is_bn(path: tuple[str, ...]) -> bool:
-    name = path[-2]
-    return name.startswith("bn") or name.endswith("_bn") or name == "stem_bn"
+    return f"{module}.{_BN[leaf]}"  # conv and BatchNorm biases are both ".bias"
 
 
 def _flatten(tree, prefix=()):

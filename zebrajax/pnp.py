@@ -127,7 +127,7 @@ def solve_pnp(pts3d, pts2d, valid, K, cfg: SolverConfig = SolverConfig()):
     return jax.pure_callback(callback, shapes, pts3d, pts2d, valid, K, vmap_method="sequential")
 
 
-def decode_codes(code_logits, bits: int, radix: int):
+def decode_codes(code_logits, radix: int):
     """(…, n) bit logits or (…, n, r) digit logits -> (…,) uint32 codes (MSB first)."""
     if radix == 2:
         digits = (code_logits > 0).astype(jnp.uint32)  # sigma(z) > 0.5
@@ -136,21 +136,19 @@ def decode_codes(code_logits, bits: int, radix: int):
     return codes_lib.digits_to_codes(digits, radix)
 
 
-def correspondences(mask_logits, code_logits, crop, table, bits: int, radix: int,
-                    ignore_bits: int = 0):
+def correspondences(mask_logits, code_logits, crop, table, bits: int, radix: int):
     """Dense 2D-3D pairs of one ROI (fixed shapes, for jit).
 
     Args:
       mask_logits: (s, s).  code_logits: (s, s, n) or (s, s, n, r).
       crop: (2, 3) affine full image -> output map (pixel centres).
-      table: (2**(bits - ignore_bits), 3) the prefix table for the codes that are kept.
+      table: (2**bits, 3) the prefix table of the code length decoded (to use fewer bits, pass
+        only the logits of the first digits and the matching shorter table).
     Returns:
       pts3d (s*s, 3), pts2d (s*s, 2) full-image px, valid (s*s,) bool (= predicted mask).
     """
     s_h, s_w = mask_logits.shape
-    ids = decode_codes(code_logits, bits, radix)
-    if ignore_bits:
-        ids = ids >> ignore_bits
+    ids = decode_codes(code_logits, radix)
     pts3d = jnp.asarray(table)[ids.reshape(-1).astype(jnp.int32)]
     v, u = jnp.meshgrid(jnp.arange(s_h, dtype=jnp.float32), jnp.arange(s_w, dtype=jnp.float32),
                         indexing="ij")

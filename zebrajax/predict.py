@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 from functools import partial
 from typing import Callable
 
@@ -96,8 +97,7 @@ class Predictor:
         rois, affines = [], []
         for b in np.asarray(boxes, np.float64).reshape(-1, 4):
             box = transforms.pad_box(b, self.padding)
-            a_in = transforms.crop_affine(box, self.input_size, self.crop_method, (w, h))
-            a_out = transforms.crop_affine(box, self.input_size // 2, self.crop_method, (w, h))
+            a_in, a_out = transforms.crop_affines(box, self.input_size, self.crop_method, (w, h))
             rois.append(transforms.warp_image(img, a_in, self.input_size))
             affines.append(a_out)
         return np.stack(rois), np.stack(affines).astype(np.float32)
@@ -152,7 +152,6 @@ class Predictor:
             "postprocess_pnp_s" and the raw "outputs" (mask logits, code logits, affines) of the
             boxes, as NumPy arrays.
         """
-        import time
         boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
         n = len(boxes)
         if n == 0:
@@ -225,7 +224,7 @@ def load(workdir_or_checkpoint: str, step: int | None = None) -> Predictor:
         raise FileNotFoundError(f"{workdir}/checkpoints holds no finished checkpoint")
     cfg = ml_collections.ConfigDict(cfg_json)
     tx = train_state.make_optimizer(cfg)
-    template = jax.eval_shape(partial(train_state.create, cfg, tx=tx), jax.random.key(0))
+    template = train_state.abstract(cfg, tx)
     mngr = checkpoint.manager(workdir)
     try:
         restored = checkpoint.restore(mngr, template, step)

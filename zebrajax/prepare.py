@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 
-from zebrajax import bop
 
 
 def codes_dir(cfg) -> str:

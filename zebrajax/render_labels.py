@@ -75,7 +75,7 @@ def _init_worker(models_dir: str, encodings: dict[int, str], backend: str | None
 
 
 def _code_renderer(size):
-    from zebrajax import encoding, render
+    from zebrajax import render
 
     r = _WORKER["code_renderers"].get(size)
     if r is None:

@@ -116,7 +116,6 @@ class _Logger:
             "hist/per_bit", min=1.0, max=float(len(vec)), num=int(len(vec)),
             sum=float(np.sum(edges * vec)), sum_squares=float(np.sum(edges**2 * vec)),
             bucket_limits=edges.tolist(), bucket_counts=vec.tolist(), global_step=step)
-        row["steps_per_s"] = steps_per_s
         self.jsonl.write(json.dumps(row) + "\n")
         self.jsonl.flush()
 
@@ -161,13 +160,14 @@ def train_object(cfg, workdir: str, obj_id: int, progress: bool = True) -> dict:
     tx = train_state.make_optimizer(cfg)
     net = train_state.make_net(cfg)
     loss_cfg = train_state.loss_config(cfg)
-    rng = jax.random.fold_in(jax.random.key(cfg.seed), obj_id)
-    state = jax.jit(partial(train_state.create, cfg, tx=tx), out_shardings=repl)(rng)
     mngr = checkpoint.manager(workdir, cfg.keep_checkpoints)
     data_state = None
-    restored = checkpoint.restore(mngr, checkpoint.abstract(state))
+    restored = checkpoint.restore(mngr, train_state.abstract(cfg, tx, repl))
     if restored is not None:
         state, data_state, _ = restored
+    else:  # a fresh run: initialise (a resumed or finished one never compiles the init)
+        rng = jax.random.fold_in(jax.random.key(cfg.seed), obj_id)
+        state = jax.jit(partial(train_state.create, cfg, tx=tx), out_shardings=repl)(rng)
     start = int(state.step)
     cfg_json = json.loads(cfg.to_json())
     if start >= cfg.num_steps:

@@ -44,6 +44,13 @@ def make_net(cfg) -> model.ZebraPoseNet:
     return model.ZebraPoseNet(net_config(cfg), dtype=jnp.dtype(cfg.dtype))
 
 
+def abstract(cfg, tx: optax.GradientTransformation, sharding=None) -> TrainState:
+    """Shapes and dtypes of the state (placed with ``sharding``), to restore a checkpoint into
+    without initialising (and compiling) the network first."""
+    shapes = jax.eval_shape(lambda k: create(cfg, k, tx), jax.random.key(0))
+    return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), shapes)
+
+
 def create(cfg, rng: jax.Array, tx: optax.GradientTransformation) -> TrainState:
     """A fresh state (call under jit to create it directly with the wanted shardings)."""
     rng_init, rng_loop = jax.random.split(rng)

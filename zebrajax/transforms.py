@@ -431,6 +431,12 @@ _LABEL_FIELDS = (
 _PASS_THROUGH = ("scene_id", "im_id", "gt_id", "index")
 
 
+def crop_affines(box, input_size: int, method: str, image_size) -> tuple[np.ndarray, np.ndarray]:
+    """The affines of one crop: full image -> the S x S input and -> the S/2 x S/2 output map."""
+    return (crop_affine(box, input_size, method, image_size),
+            crop_affine(box, input_size // 2, method, image_size))
+
+
 def crop_sample(element: dict, box, input_size: int, method: str) -> dict:
     """Crop one raw sample with the box ``(cx, cy, w, h)``.
 
@@ -454,8 +460,7 @@ def crop_sample(element: dict, box, input_size: int, method: str) -> dict:
         img = np.repeat(img[:, :, None], 3, axis=2)
     h, w = img.shape[:2]
     out_size = input_size // 2
-    a_in = crop_affine(box, input_size, method, (w, h))
-    a_out = crop_affine(box, out_size, method, (w, h))
+    a_in, a_out = crop_affines(box, input_size, method, (w, h))
     sample = {"image": warp_image(img, a_in, input_size)}
     for key, out_key, fill, dtype in _LABEL_FIELDS:
         if key in element:
