@@ -3,6 +3,7 @@
     python benchmarks/bench_train.py                      # full-size (paper) model, B = 1, 4, 8
     python benchmarks/bench_train.py --config quickstart --batches 8,16,32
     python benchmarks/bench_train.py --steps 3
+    python benchmarks/bench_train.py --config quickstart --batches 16 --set input_size=96
 
 Prints a Markdown table: images/s for the jitted training step and for the forward pass (eval
 mode), compile time, median step time after one warm-up step.  The device is whatever JAX uses.
@@ -30,8 +31,9 @@ def main():
     p.add_argument("--config", default="ycbv", help="experiment name in experiments/")
     p.add_argument("--batches", default="1,4,8")
     p.add_argument("--steps", type=int, default=3)
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides")
     args = p.parse_args()
-    cfg = config.load(str(EXP / f"{args.config}.py"))
+    cfg = config.load(str(EXP / f"{args.config}.py"), overrides=args.set)
     tx = train_state.make_optimizer(cfg)
     net = train_state.make_net(cfg)
     loss_cfg = train_state.loss_config(cfg)

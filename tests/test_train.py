@@ -135,3 +135,61 @@ def test_full_size_paper_network_one_step():
     assert bool(finite) and np.isfinite(float(metrics["loss"]))
     assert np.asarray(metrics["hist"]).shape == (16,)
     assert not np.array_equal(before, np.asarray(new.params["layer5_2"]["conv2"]["kernel"]))
+
+
+def test_cosine_schedule_matches_the_closed_form():
+    cfg = config.load(str(ROOT / "experiments" / "quickstart.py"),
+                      ["optim.schedule=cosine", "optim.learning_rate=2e-3", "optim.warmup_steps=50",
+                       "optim.final_lr_fraction=0.1", "num_steps=1050"])
+    lr = train_state.learning_rate(cfg)
+    peak, end, w, n = 2e-3, 2e-4, 50, 1050
+    for step in (0, 10, 50, 300, 550, 1049, 1050):
+        if step < w:
+            want = peak * step / w
+        else:  # cosine from peak (step w) to end (step n)
+            want = end + 0.5 * (peak - end) * (1 + np.cos(np.pi * (step - w) / (n - w)))
+        assert float(lr(step)) == pytest.approx(want, rel=1e-5, abs=1e-9), step
+    const = config.load(str(ROOT / "experiments" / "quickstart.py"),
+                        ["optim.schedule=constant", "optim.learning_rate=3e-4"])
+    assert train_state.learning_rate(const) == 3e-4
+    with pytest.raises(ValueError, match="schedule"):
+        train_state.learning_rate(config.load(str(ROOT / "experiments" / "quickstart.py"),
+                                              ["optim.schedule=linear"]))
+
+
+def test_validation_keeps_the_best_checkpoint(tmp_path):
+    from zebrajax import evaluate, predict
+
+    extra = ["num_steps=6", "checkpoint_every=2", "log_every=2", "val_every=2",
+             "val_split=val_pbr", "synthetic.val_images=3", "val_max_images=3",
+             "optim.learning_rate=3e-3"]
+    cfg = _cfg(tmp_path / "data", extra)
+    res = train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)
+    wd = tmp_path / "run" / "obj_000001"
+    rows = [json.loads(l) for l in (wd / "metrics.jsonl").read_text().splitlines()]
+    vals = [(r["step"], r["validation"]) for r in rows if "validation" in r]
+    assert [s for s, _ in vals] == [2, 4, 6]
+    # The best is the first step of the highest (recall, AUC), recomputed from the log.
+    top = max(vals, key=lambda sv: (sv[1]["add_s_recall"], sv[1]["auc_add_s_or_add"], -sv[0]))
+    best = json.loads((wd / "best.json").read_text())
+    assert best["step"] == top[0] and res[1]["best"]["step"] == top[0]
+    assert best["split"] == "val_pbr" and best["instances"] == top[1]["instances"] > 0
+    kept = sorted(int(p.name) for p in (wd / "best").iterdir() if p.name.isdigit())
+    assert kept == [top[0]]
+    # The kept network scores what was logged when evaluated again from the files.
+    pred = predict.load(str(wd), which="best")
+    assert pred.checkpoint == {"which": "best", "step": top[0], "workdir": str(wd)}
+    assert predict.load(str(wd), which="auto").checkpoint["which"] == "best"
+    assert predict.load(str(wd / "best")).checkpoint["which"] == "best"
+    assert predict.load(str(wd)).checkpoint == {"which": "last", "step": 6, "workdir": str(wd)}
+    vcfg = _cfg(tmp_path / "data", extra + ["test_split=val_pbr"])
+    again = evaluate.evaluate_object(vcfg, 1, str(wd), pred, pictures=0, progress=False,
+                                     use_labels=False, max_images=3)["summary"]
+    for k in ("add_s_recall", "auc_add_s_or_add", "instances"):
+        assert again[k] == pytest.approx(top[1][k]), k
+
+
+def test_validation_needs_its_split(tmp_path):
+    cfg = _cfg(tmp_path / "data", ["num_steps=2", "val_every=1", "val_split=val_pbr"])
+    with pytest.raises(FileNotFoundError, match="val_pbr"):
+        train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)

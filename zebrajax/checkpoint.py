@@ -13,9 +13,12 @@ import os
 import orbax.checkpoint as ocp
 
 
-def manager(workdir: str, keep: int = 3) -> ocp.CheckpointManager:
-    """The manager of ``{workdir}/checkpoints`` keeping the ``keep`` newest checkpoints."""
-    path = os.path.abspath(os.path.join(workdir, "checkpoints"))
+BEST = "best"  # {workdir}/best: the best checkpoint by validation score (one step kept)
+
+
+def manager(workdir: str, keep: int = 3, subdir: str = "checkpoints") -> ocp.CheckpointManager:
+    """The manager of ``{workdir}/{subdir}`` keeping the ``keep`` newest checkpoints."""
+    path = os.path.abspath(os.path.join(workdir, subdir))
     return ocp.CheckpointManager(
         path, options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True))
 
@@ -42,13 +45,13 @@ def restore(mngr: ocp.CheckpointManager, abstract_state, step: int | None = None
     return r["state"], r["data"], r["config"]
 
 
-def read_config(workdir: str) -> dict | None:
+def read_config(workdir: str, subdir: str = "checkpoints") -> dict | None:
     """The config JSON of the latest checkpoint of a workdir, without restoring arrays."""
-    mngr = manager(workdir)
+    mngr = manager(workdir, subdir=subdir)
     step = mngr.latest_step()
     if step is None:
         return None
-    path = os.path.join(workdir, "checkpoints", str(step), "config", "metadata")
+    path = os.path.join(workdir, subdir, str(step), "config", "metadata")
     if os.path.isfile(path):
         with open(path) as f:
             return json.load(f)

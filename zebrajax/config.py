@@ -33,6 +33,12 @@ def base() -> ml_collections.ConfigDict:
     c.min_visib_fract = 0.2  # training samples need visib_fract > this
     c.test_split = "test"
     c.test_min_visib_fract = 0.1
+    # Validation during training: every val_every steps the current network is scored (ADD(-S)
+    # recall, GT boxes) on up to val_max_images images of val_split, and the best one is kept in
+    # {workdir}/obj_XXXXXX/best (zebrajax.predict.load(..., which="best")).
+    c.val_split = ""  # a split of dataset_root ("" = no validation)
+    c.val_every = 0  # steps between validations (0 = never)
+    c.val_max_images = 50
     c.input_size = 256  # network input (crop) size; the output is input_size / 2
     c.crop_method = "crop_square_resize"  # or "crop_resize" (the paper configs: aspect distorted)
     c.padding = 1.5  # box padding ratio
@@ -48,10 +54,13 @@ def base() -> ml_collections.ConfigDict:
     c.synthetic.demo = False  # use the built-in demo objects
     c.synthetic.images = 0  # training images to synthesize (0 = none)
     c.synthetic.test_images = 0  # held-out images (split test_split)
+    c.synthetic.val_images = 0  # validation images (split val_split), another seed
     c.synthetic.width = 640
     c.synthetic.height = 480
     c.synthetic.min_objects = 3
     c.synthetic.max_objects = 6
+    c.synthetic.min_size = 0.2  # object diameter in the image / min(width, height)
+    c.synthetic.max_size = 0.55
     c.synthetic.workers = 1
     c.synthetic.views = "sphere"  # "sphere" (uniform rotations) or "upper" (upright objects)
     # ---- network
@@ -73,7 +82,10 @@ def base() -> ml_collections.ConfigDict:
     c.loss.mask_target = "visible"  # or "full"
     # ---- optimisation
     c.optim = ml_collections.ConfigDict()
-    c.optim.learning_rate = 2e-4  # Adam, fixed
+    c.optim.learning_rate = 2e-4  # Adam peak learning rate (the paper: fixed 2e-4)
+    c.optim.schedule = "constant"  # or "cosine": warm-up then cosine decay over num_steps
+    c.optim.warmup_steps = 0  # linear warm-up steps of the cosine schedule
+    c.optim.final_lr_fraction = 0.0  # cosine: final learning rate / peak
     c.optim.b1 = 0.9
     c.optim.b2 = 0.999
     c.optim.eps = 1e-8

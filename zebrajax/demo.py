@@ -1,7 +1,10 @@
 """A built-in set of demo objects, generated in code (no downloaded assets).
 
-Three coloured, asymmetric shapes of LM-O-like size (80-200 mm), each a union of primitive parts
-with its own colour, centred on its bounding box as BOP models are.  They feed the quick start and
+Three textured, asymmetric shapes of LM-O-like size (80-200 mm), each a union of primitive parts
+with its own base colour, centred on its bounding box as BOP models are.  Like the scanned BOP
+objects they carry a texture: the base colour is modulated per vertex by three smooth waves of
+the position (periods 45-70 mm, see :func:`_texture`), so the appearance varies across each face
+instead of flat-coloured planes that only their silhouettes can place.  They feed the quick start and
 the tests; :func:`write_models` writes them as a BOP ``models/`` folder.
 """
 
@@ -20,14 +23,30 @@ DEMO_NAMES = {1: "lblock", 2: "mug", 3: "drill"}
 MAX_EDGE_MM = 6.0  # demo triangles are at most this long, so vertex density is near uniform
 
 
+# Texture waves: (direction, period mm, phase) per RGB channel; fixed, so the objects are constant.
+_WAVES = (((0.80, 0.35, 0.49), 70.0, 0.3), ((-0.30, 0.90, 0.31), 55.0, 1.9),
+          ((0.20, -0.45, 0.87), 45.0, 4.1))
+
+
+def _texture(v: np.ndarray, color) -> np.ndarray:
+    """Per-vertex RGB: half the part's base colour plus three channel-wise smooth waves of the
+    vertex position (a deterministic, aperiodic-looking 3D texture)."""
+    base = np.asarray(color, np.float64)
+    waves = []
+    for direction, period, phase in _WAVES:
+        d = np.asarray(direction) / np.linalg.norm(direction)
+        waves.append(0.5 + 0.5 * np.sin(2 * np.pi * (v @ d) / period + phase))
+    c = 0.5 * base + 127.0 * np.stack(waves, axis=1)
+    return np.clip(np.round(c), 0, 255).astype(np.uint8)
+
+
 def _part(tm, color) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from trimesh import remesh
 
     v, f = remesh.subdivide_to_size(tm.vertices, tm.faces, max_edge=MAX_EDGE_MM, max_iter=20)
     v = np.asarray(v, np.float64)
     f = np.asarray(f, np.int64)
-    c = np.tile(np.asarray(color, np.uint8), (v.shape[0], 1))
-    return v, f, c
+    return v, f, _texture(v, color)
 
 
 def _join(parts, source: str) -> meshes.Mesh:

@@ -98,6 +98,14 @@ def label_apply_fn(code_map: np.ndarray, bits: int):
 # --------------------------------------------------------------------------------------------
 
 
+def pred_codes(code_logits: np.ndarray, radix: int) -> np.ndarray:
+    """Codes (uint32) of code logits: (..., bits) for radix 2 (sigma > 0.5, i.e. logit > 0),
+    (..., digits, radix) otherwise (argmax per digit), MSB first."""
+    if radix == 2:
+        return codes_lib.bits_to_codes(code_logits > 0)
+    return codes_lib.digits_to_codes(np.argmax(code_logits, axis=-1), radix)
+
+
 def overlay(image, K, est, gt, pts) -> np.ndarray:
     """GT points in green, estimate in magenta."""
     out = image.copy()
@@ -158,8 +166,13 @@ def _write_png(path: str, rgb: np.ndarray) -> None:
 def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=None,
                     solver: str = "ransac_epnp", codes_from_labels: bool = False,
                     ignore_bits: int = 0, pictures: int = 4, progress: bool = True,
-                    labels_dir: str | None = None) -> dict:
-    """Evaluate one object on ``cfg.test_split``; returns its result dict."""
+                    labels_dir: str | None = None, use_labels: bool = True,
+                    max_images: int | None = None) -> dict:
+    """Evaluate one object on ``cfg.test_split``; returns its result dict.
+
+    ``use_labels=False`` skips the ground-truth code maps (no per-bit errors or bit pictures);
+    ``max_images`` scores only the first images that show the object (validation in training).
+    """
     from tqdm import tqdm
 
     from zebrajax import encoding as encoding_lib
@@ -175,7 +188,7 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
     syms = bop.symmetry_transforms(info[obj_id])
     pts = meshes.load_mesh(bop.model_path(os.path.join(root, "models"), obj_id)).vertices
     labels = labels_dir or prepare.labels_dir(cfg, split)
-    have_labels = os.path.isdir(labels)
+    have_labels = use_labels and os.path.isdir(labels)
     enc = predictor.encoding if predictor is not None else encoding_lib.load(
         os.path.join(prepare.codes_dir(cfg), f"obj_{obj_id:06d}.npz"))
     bits = enc.bits
@@ -195,6 +208,8 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
                     if g.obj_id == obj_id and infos[im_id][g_id].visib_fract > cfg.test_min_visib_fract]
             if inst:
                 todo.append((scene_id, sdir, im_id, inst, cams[im_id]))
+    if max_images is not None:
+        todo = todo[:max_images]
     bar = tqdm(todo, desc=f"eval obj {obj_id}", unit="img", disable=not progress, file=sys.stderr)
     for scene_id, sdir, im_id, inst, cam in bar:
         image = bop.load_image(bop.image_path(sdir, im_id))
@@ -236,12 +251,12 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
                 g = transforms.warp_labels(gt_map, crops[k], c_log.shape[1], fill=-1)
                 sel = g >= 0
                 if sel.any():
-                    pb = c_log[k][sel][:, :bits] > 0
+                    pb = codes_lib.codes_to_bits(pred_codes(c_log[k][sel], pred.radix), bits)
                     gb = codes_lib.codes_to_bits(g[sel].astype(np.uint32), bits)
                     bit_err += (pb != gb).sum(0)
                     bit_cnt += int(sel.sum())
                 if pics < pictures:
-                    pc = codes_lib.bits_to_codes(c_log[k][..., :bits] > 0).astype(np.int64)
+                    pc = pred_codes(c_log[k], pred.radix).astype(np.int64)
                     pc = np.where(m_log[k] > 0, pc, -1)
                     _write_png(os.path.join(out_dir, "pictures", f"obj{obj_id:06d}_{scene_id}_{im_id}_bits.png"),
                                np.repeat(bit_planes_picture(pc, g, bits)[..., None], 3, 2))
@@ -301,11 +316,13 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
 
 def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ransac_epnp",
         codes_from_labels: bool = False, ignore_bits: int = 0, out_dir: str | None = None,
-        progress: bool = True, labels: bool = True) -> dict:
+        progress: bool = True, labels: bool = True, checkpoint: str = "auto") -> dict:
     """Evaluate every object of ``cfg``; write and return the results.
 
     ``labels``: render the test split's ground-truth code maps (resumable) for the per-bit error
     rates and the bit-plane pictures; ``codes_from_labels`` needs them anyway.
+    ``checkpoint``: "auto" (the best by validation where training kept one, else the last),
+    "best" or "last" (zebrajax.predict.load's ``which``).
     """
     from zebrajax import predict, prepare, render_labels
 
@@ -340,9 +357,12 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ra
                           progress=progress)
     per_obj, rows = {}, []
     for obj_id in cfg.objects:
-        pred = None if codes_from_labels else predict.load(os.path.join(workdir, f"obj_{obj_id:06d}"))
+        pred = None if codes_from_labels else predict.load(
+            os.path.join(workdir, f"obj_{obj_id:06d}"), which=checkpoint)
         r = evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver, codes_from_labels,
                             ignore_bits, progress=progress, labels_dir=labels_dir)
+        if pred is not None:
+            r["summary"]["checkpoint"] = {k: pred.checkpoint[k] for k in ("which", "step")}
         per_obj[str(obj_id)] = r["summary"]
         rows += r["bop_rows"]
         with open(os.path.join(out_dir, f"instances_obj{int(obj_id):06d}.json"), "w") as f:
@@ -373,14 +393,17 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ra
 
 
 def format_table(result: dict) -> str:
-    lines = ["| obj | instances | ADD(-S) recall | AUC ADD-S | AUC ADD(-S) | failed |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| obj | instances | ADD(-S) recall | AUC ADD-S | AUC ADD(-S) | failed | checkpoint |",
+             "|---|---|---|---|---|---|---|"]
     for o, v in result["objects"].items():
+        ck = v.get("checkpoint")
+        ck = f"{ck['which']} (step {ck['step']})" if ck else "-"
         lines.append(f"| {o} | {v['instances']} | {100 * v['add_s_recall']:.1f} | "
-                     f"{100 * v['auc_add_s']:.1f} | {100 * v['auc_add_s_or_add']:.1f} | {v['failed']} |")
+                     f"{100 * v['auc_add_s']:.1f} | {100 * v['auc_add_s_or_add']:.1f} | {v['failed']} "
+                     f"| {ck} |")
     m = result["mean"]
     lines.append(f"| mean | {m['instances']} | {100 * m['add_s_recall']:.1f} | {100 * m['auc_add_s']:.1f} | "
-                 f"{100 * m['auc_add_s_or_add']:.1f} | |")
+                 f"{100 * m['auc_add_s_or_add']:.1f} | | |")
     return "\n".join(lines)
 
 
@@ -396,6 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--codes-from-labels", action="store_true",
                    help="ground-truth code maps and visible masks instead of the network")
     p.add_argument("--ignore-bits", type=int, default=0)
+    p.add_argument("--checkpoint", default="auto", choices=("auto", "best", "last"),
+                   help="auto: the best by validation if training kept one, else the last")
     p.add_argument("--config-arg", default=None)
     p.add_argument("--out", default=None, help="output folder (default WORKDIR/eval_SPLIT)")
     p.add_argument("--no-labels", action="store_true",
@@ -404,7 +429,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = config_lib.load(args.config, args.overrides, args.config_arg)
         result = run(cfg, args.workdir, args.detections, args.solver, args.codes_from_labels,
-                     args.ignore_bits, args.out, labels=not args.no_labels)
+                     args.ignore_bits, args.out, labels=not args.no_labels,
+                     checkpoint=args.checkpoint)
     except (KeyError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -18,6 +18,7 @@ points: that pose has ``ok=False`` and a ``reason``.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 from functools import partial
@@ -62,17 +63,19 @@ class Predictor:
         map) -> (mask logits (B, s, s), code logits); :func:`load` builds it from a checkpoint
         (the network ignores the affines).  ``--codes-from-labels`` evaluation and tests pass
         functions that crop ground-truth code maps with the affines instead.
-      encoding: the object's :class:`zebrajax.encoding.SurfaceEncoding`.
+      encoding: the object's :class:`zebrajax.encoding.SurfaceEncoding`, or None for a network
+        without one (e.g. converted without ``--codes``): :meth:`raw_outputs` works, while
+        :meth:`predict` and :attr:`encoding` raise a ValueError saying what is missing.
       input_size, crop_method, padding, radix: as in training.
       obj_id: the object.  config: the training config as a dict (may be empty).
     """
 
-    def __init__(self, apply_fn: Callable, encoding: encoding_lib.SurfaceEncoding, *,
+    def __init__(self, apply_fn: Callable, encoding: encoding_lib.SurfaceEncoding | None, *,
                  input_size: int = 256, crop_method: str = "crop_square_resize",
                  padding: float = 1.5, radix: int = 2, obj_id: int = 0, config: dict | None = None,
                  variables=None, net=None, input_bgr: bool = False):
         self.apply_fn = apply_fn
-        self.encoding = encoding
+        self._encoding = encoding
         self.input_size = int(input_size)
         self.crop_method = crop_method
         self.padding = float(padding)
@@ -82,7 +85,17 @@ class Predictor:
         self.variables = variables
         self.net = net
         self.input_bgr = input_bgr
+        self.checkpoint = {}  # {"which", "step", "workdir"} when made by load()
         self._post = {}
+
+    @property
+    def encoding(self) -> encoding_lib.SurfaceEncoding:
+        if self._encoding is None:
+            raise ValueError(
+                f"this model has no surface encoding ({ENCODING_FILE} in its workdir), so it "
+                "gives raw_outputs() but no poses; for a converted model rerun python -m "
+                "zebrajax.convert with --codes FILE, or copy the object's encoding .npz there")
+        return self._encoding
 
     @property
     def bits(self) -> int:
@@ -193,65 +206,98 @@ class Predictor:
         return out
 
 
+@partial(jax.jit, static_argnames=("net", "bgr"))
+def _forward(variables, images, *, net, bgr: bool):
+    """Mask and code logits of uint8 crops (variables are an argument, so predictors of the same
+    network - e.g. one per validation during training - share one compiled function)."""
+    from zebrajax import train
+
+    out = net.apply(variables, train.normalize_images(images, bgr), train=False)
+    return out["mask"], out["codes"]
+
+
 @partial(jax.jit, static_argnums=(0,))
 def _apply_normalised(net, variables, x):
     return net.apply(variables, x, train=False)
 
 
 def _resolve_workdir(path: str) -> str:
-    """A training workdir (holding checkpoints/) from a workdir, its checkpoints/ or a step dir."""
+    """A training workdir (holding checkpoints/) from a workdir, its checkpoints/ or best/, or a
+    step dir inside them."""
     path = os.path.abspath(os.fspath(path))
     for cand in (path, os.path.dirname(path), os.path.dirname(os.path.dirname(path))):
-        if os.path.isdir(os.path.join(cand, "checkpoints")):
+        if os.path.isdir(os.path.join(cand, "checkpoints")) or os.path.isdir(os.path.join(cand, "best")):
             return cand
     raise FileNotFoundError(f"no zebrajax checkpoint found at {path} (expected a training workdir "
                             "with checkpoints/, e.g. runs/ycbv/obj_000002)")
 
 
-def load(workdir_or_checkpoint: str, step: int | None = None) -> Predictor:
-    """A :class:`Predictor` from a training workdir (the newest checkpoint, or ``step``), a
-    ``checkpoints/`` folder or one checkpoint step folder (its step is used)."""
+def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last") -> Predictor:
+    """A :class:`Predictor` from a training workdir, a ``checkpoints/`` or ``best/`` folder or one
+    checkpoint step folder (its step is used).
+
+    ``which``: "last" (the newest checkpoint, or ``step``), "best" (the best one by validation
+    ADD(-S), kept in ``best/`` when training validated) or "auto" (best if there is one, else
+    last).  A path inside ``best/`` means "best".
+    """
     import ml_collections
 
-    from zebrajax import checkpoint, train, train_state
+    from zebrajax import checkpoint, train_state
 
+    if which not in ("last", "best", "auto"):
+        raise ValueError(f"which must be 'last', 'best' or 'auto', got {which!r}")
     path = os.path.abspath(os.fspath(workdir_or_checkpoint))
     workdir = _resolve_workdir(path)
+    if os.path.relpath(path, workdir).split(os.sep)[0] == checkpoint.BEST:
+        which = "best"
     if step is None and os.path.basename(path).isdigit():
         step = int(os.path.basename(path))
-    cfg_json = checkpoint.read_config(workdir)
+    if which == "auto":
+        which = "best" if checkpoint.read_config(workdir, checkpoint.BEST) is not None else "last"
+    subdir = checkpoint.BEST if which == "best" else "checkpoints"
+    cfg_json = checkpoint.read_config(workdir, subdir)
     if cfg_json is None:
-        raise FileNotFoundError(f"{workdir}/checkpoints holds no finished checkpoint")
+        raise FileNotFoundError(f"{workdir}/{subdir} holds no finished checkpoint")
     cfg = ml_collections.ConfigDict(cfg_json)
     tx = train_state.make_optimizer(cfg)
     template = train_state.abstract(cfg, tx)
-    mngr = checkpoint.manager(workdir)
+    mngr = checkpoint.manager(workdir, subdir=subdir)
     try:
         restored = checkpoint.restore(mngr, template, step)
     finally:
         mngr.close()
     state = restored[0]
     enc_path = os.path.join(workdir, ENCODING_FILE)
-    if not os.path.isfile(enc_path):
-        raise FileNotFoundError(f"{enc_path}: the surface encoding of this model is missing")
-    enc = encoding_lib.load(enc_path)
-    if enc.bits != cfg.net.bits:
-        raise ValueError(f"{enc_path} has {enc.bits} bits, the network {cfg.net.bits}")
-    net = train_state.make_net(cfg)
-    variables = {"params": state.params, "batch_stats": state.batch_stats}
-    bgr = bool(cfg.input_bgr)
+    enc = None  # without one (a converted model without --codes), only raw_outputs() works
+    if os.path.isfile(enc_path):
+        enc = encoding_lib.load(enc_path)
+        if enc.bits != cfg.net.bits:
+            raise ValueError(f"{enc_path} has {enc.bits} bits, the network {cfg.net.bits}")
+    obj = os.path.basename(workdir)
+    obj_id = int(obj.split("_")[-1]) if obj.startswith("obj_") else int(cfg.objects[0])
+    pred = from_variables(cfg, {"params": state.params, "batch_stats": state.batch_stats}, enc,
+                          obj_id)
+    pred.checkpoint = {"which": which, "step": int(state.step), "workdir": workdir}
+    return pred
 
-    @jax.jit
-    def _net(images):
-        out = net.apply(variables, train.normalize_images(images, bgr), train=False)
-        return out["mask"], out["codes"]
+
+def from_variables(cfg, variables, enc: encoding_lib.SurfaceEncoding, obj_id: int) -> Predictor:
+    """A :class:`Predictor` for network ``variables`` ({"params", "batch_stats"}) of the network
+    that ``cfg`` describes (a ConfigDict or its dict), with the object's encoding ``enc``."""
+    import ml_collections
+
+    from zebrajax import train_state
+
+    if not isinstance(cfg, ml_collections.ConfigDict):
+        cfg = ml_collections.ConfigDict(cfg)
+    net = train_state.make_net(cfg)
+    bgr = bool(cfg.input_bgr)
 
     def apply_fn(images, crops):
         del crops  # the network sees the crops only
-        return _net(images)
+        return _forward(variables, images, net=net, bgr=bgr)
 
-    obj = os.path.basename(workdir)
-    obj_id = int(obj.split("_")[-1]) if obj.startswith("obj_") else int(cfg.objects[0])
     return Predictor(apply_fn, enc, input_size=cfg.input_size, crop_method=cfg.crop_method,
-                     padding=cfg.padding, radix=cfg.net.radix, obj_id=obj_id, config=cfg_json,
-                     variables=variables, net=net, input_bgr=bgr)
+                     padding=cfg.padding, radix=cfg.net.radix, obj_id=obj_id,
+                     config=json.loads(cfg.to_json()), variables=variables, net=net,
+                     input_bgr=bgr)

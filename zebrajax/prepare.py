@@ -22,19 +22,22 @@ def synthesize_if_asked(cfg, progress: bool = True) -> None:
     from zebrajax import synthesize
 
     s = cfg.synthetic
-    if s.images <= 0 and s.test_images <= 0:
+    if s.images <= 0 and s.test_images <= 0 and s.val_images <= 0:
         return
+    if s.val_images > 0 and not cfg.val_split:
+        raise ValueError("synthetic.val_images > 0 needs val_split (the split to write them to)")
     if not s.demo and not s.models:
         raise ValueError("synthetic.images > 0 needs synthetic.models (a BOP models folder) or "
                          "synthetic.demo=True")
     scfg = synthesize.SynthConfig(
         width=s.width, height=s.height, min_objects=s.min_objects, max_objects=s.max_objects,
-        views=s.views,
+        views=s.views, min_size=s.min_size, max_size=s.max_size,
         K=(572.4114 * s.width / 640, 0.0, s.width / 2, 0.0, 573.57043 * s.width / 640,
            s.height / 2, 0.0, 0.0, 1.0))
     models = None if s.demo else s.models
     for split, n, seed in ((cfg.train_splits[0], s.images, cfg.seed),
-                           (cfg.test_split, s.test_images, cfg.seed + 10_000)):
+                           (cfg.test_split, s.test_images, cfg.seed + 10_000),
+                           (cfg.val_split, s.val_images, cfg.seed + 20_000)):
         if n > 0:
             synthesize.synthesize(models, cfg.dataset_root, n, split=split, seed=seed, cfg=scfg,
                                   workers=s.workers, demo=s.demo, progress=progress)

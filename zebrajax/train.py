@@ -8,6 +8,8 @@ One network per object (``objects`` in the config), trained in turn, each in
 the data-loader position and the config), ``metrics.jsonl`` and TensorBoard logs (``tb/``).
 Re-running the same command resumes from the newest checkpoint; a finished object is skipped.
 A NaN or inf loss stops the run with a message; the newest checkpoint (saved before it) is kept.
+With ``val_every`` and ``val_split`` set, the network is scored (ADD(-S) recall on GT boxes) every
+``val_every`` steps and the best one so far is kept in ``obj_XXXXXX/best/`` with ``best.json``.
 """
 
 from __future__ import annotations
@@ -119,9 +121,64 @@ class _Logger:
         self.jsonl.write(json.dumps(row) + "\n")
         self.jsonl.flush()
 
+    def write_validation(self, step: int, summary: dict) -> None:
+        row = {"step": step, "validation": {k: summary[k] for k in VAL_KEYS}}
+        for k in VAL_KEYS:
+            self.tb.add_scalar(f"val/{k}", float(summary[k]), step)
+        self.jsonl.write(json.dumps(row) + "\n")
+        self.jsonl.flush()
+
     def close(self) -> None:
         self.jsonl.close()
         self.tb.close()
+
+
+VAL_KEYS = ("add_s_recall", "auc_add_s_or_add", "auc_add_s", "instances", "failed")
+BEST_FILE = "best.json"  # {step, split, add_s_recall, ...} of the checkpoint in best/
+
+
+def make_validator(cfg, workdir: str, obj_id: int):
+    """``validate(state) -> summary`` (zebrajax.evaluate's per-object summary on up to
+    ``val_max_images`` images of ``val_split``, GT boxes), or None when validation is off."""
+    if not cfg.val_every:
+        return None
+    if not cfg.val_split:
+        raise ValueError("val_every > 0 needs val_split (a split of dataset_root to score on)")
+    split_dir = os.path.join(cfg.dataset_root, cfg.val_split)
+    if not os.path.isdir(split_dir):
+        raise FileNotFoundError(f"validation split not found: {split_dir} (synthesize it with "
+                                "synthetic.val_images > 0, or set val_every=0)")
+    import ml_collections
+
+    from zebrajax import encoding as encoding_lib, evaluate, predict
+
+    enc = encoding_lib.load(os.path.join(workdir, predict.ENCODING_FILE))
+    vcfg = ml_collections.ConfigDict(cfg.to_dict())
+    vcfg.test_split = cfg.val_split
+
+    def validate(state) -> dict:
+        variables = {"params": state.params, "batch_stats": state.batch_stats}
+        pred = predict.from_variables(cfg, variables, enc, obj_id)
+        r = evaluate.evaluate_object(vcfg, obj_id, workdir, pred, pictures=0, progress=False,
+                                     use_labels=False, max_images=cfg.val_max_images)
+        return r["summary"]
+
+    return validate
+
+
+def _better(summary: dict, best: dict | None) -> bool:
+    """Higher ADD(-S) recall wins; ties go to the higher ADD(-S) AUC."""
+    if best is None:
+        return True
+    key = lambda d: (d["add_s_recall"], d["auc_add_s_or_add"])  # noqa: E731
+    return key(summary) > key(best)
+
+
+def _write_json_atomic(path: str, obj) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(tmp, path)
 
 
 def _keep_encoding(cfg, workdir: str, obj_id: int) -> None:
@@ -178,6 +235,13 @@ def train_object(cfg, workdir: str, obj_id: int, progress: bool = True) -> dict:
     it = data.make_train_iterator(dataset, num_workers=cfg.num_workers)
     if data_state is not None:
         it.set_state(data_state)
+    validate = make_validator(cfg, workdir, obj_id)
+    best_path = os.path.join(workdir, BEST_FILE)
+    best = None
+    if validate is not None and os.path.isfile(best_path):
+        with open(best_path) as f:
+            best = json.load(f)
+    best_mngr = checkpoint.manager(workdir, keep=1, subdir=checkpoint.BEST) if validate else None
     step_fn = jax.jit(partial(train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=cfg.input_bgr),
                       donate_argnums=(0,), out_shardings=(repl, repl, repl))
     logger = _Logger(workdir)
@@ -215,6 +279,21 @@ def train_object(cfg, workdir: str, obj_id: int, progress: bool = True) -> dict:
                     last = {k: float(np.asarray(v)) for k, v in host.items() if np.ndim(v) == 0}
                     bar.set_postfix(loss=f"{last['loss']:.4f}", mask=f"{last['mask_loss']:.4f}",
                                     code=f"{last['code_loss']:.4f}")
+            if validate is not None and (done % cfg.val_every == 0 or done == cfg.num_steps):
+                if not bool(all_finite):
+                    raise TrainingDiverged(f"obj {obj_id}: the loss or a gradient became NaN/inf "
+                                           f"before step {done}; not validated")
+                summary = validate(state)
+                logger.write_validation(done, summary)
+                if _better(summary, best):
+                    # The checkpoint first, then best.json: best.json never names a missing step.
+                    checkpoint.save(best_mngr, done, state, it.get_state(), cfg_json, wait=True)
+                    best = {"step": done, "split": cfg.val_split,
+                            **{k: summary[k] for k in VAL_KEYS}}
+                    _write_json_atomic(best_path, best)
+                bar.write(f"step {done}: validation ADD(-S) {summary['add_s_recall']:.1%} on "
+                          f"{summary['instances']} instances of {cfg.val_split} (best "
+                          f"{best['add_s_recall']:.1%} at step {best['step']})")
             bar.update()
     except KeyboardInterrupt:
         # Ctrl-C / SIGINT: keep the finished steps (the state is consistent between steps).
@@ -229,7 +308,12 @@ def train_object(cfg, workdir: str, obj_id: int, progress: bool = True) -> dict:
         logger.close()
         mngr.wait_until_finished()
         mngr.close()
+        if best_mngr is not None:
+            best_mngr.wait_until_finished()
+            best_mngr.close()
     last["step"] = cfg.num_steps
+    if best is not None:
+        last["best"] = best
     return last
 
 

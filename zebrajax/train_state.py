@@ -22,9 +22,25 @@ class TrainState:
     rng: jax.Array  # (2,) uint32 key data (reserved for stochastic layers; carried for resume)
 
 
+def learning_rate(cfg):
+    """The learning rate: a float for ``optim.schedule = "constant"`` (the paper: 2e-4 fixed),
+    else an optax schedule of the step: linear warm-up over ``optim.warmup_steps`` then cosine
+    decay to ``optim.final_lr_fraction`` x the peak at ``num_steps``."""
+    o = cfg.optim
+    schedule = o.get("schedule", "constant")  # configs saved before schedules existed
+    if schedule == "constant":
+        return o.learning_rate
+    if schedule == "cosine":
+        return optax.warmup_cosine_decay_schedule(
+            init_value=0.0 if o.warmup_steps else o.learning_rate, peak_value=o.learning_rate,
+            warmup_steps=o.warmup_steps, decay_steps=max(cfg.num_steps, o.warmup_steps + 1),
+            end_value=o.learning_rate * o.final_lr_fraction)
+    raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
+
+
 def make_optimizer(cfg) -> optax.GradientTransformation:
-    """Adam with a fixed learning rate (the paper: 2e-4, no schedule, no weight decay)."""
-    return optax.adam(cfg.optim.learning_rate, b1=cfg.optim.b1, b2=cfg.optim.b2, eps=cfg.optim.eps)
+    """Adam (the paper: fixed 2e-4, no weight decay) with :func:`learning_rate`."""
+    return optax.adam(learning_rate(cfg), b1=cfg.optim.b1, b2=cfg.optim.b2, eps=cfg.optim.eps)
 
 
 def net_config(cfg) -> model.NetConfig:
@@ -47,14 +63,25 @@ def make_net(cfg) -> model.ZebraPoseNet:
 def abstract(cfg, tx: optax.GradientTransformation, sharding=None) -> TrainState:
     """Shapes and dtypes of the state (placed with ``sharding``), to restore a checkpoint into
     without initialising (and compiling) the network first."""
-    shapes = jax.eval_shape(lambda k: create(cfg, k, tx), jax.random.key(0))
+    shapes = jax.eval_shape(lambda k: create(cfg, k, tx, load_backbone=False), jax.random.key(0))
     return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), shapes)
 
 
-def create(cfg, rng: jax.Array, tx: optax.GradientTransformation) -> TrainState:
-    """A fresh state (call under jit to create it directly with the wanted shardings)."""
+def create(cfg, rng: jax.Array, tx: optax.GradientTransformation,
+           load_backbone: bool = True) -> TrainState:
+    """A fresh state (call under jit to create it directly with the wanted shardings).
+
+    With ``cfg.backbone_weights`` set (and ``load_backbone``), the stem, layer1 and layer2 are
+    replaced by those torchvision ResNet-34 weights (:func:`zebrajax.backbone.load_backbone`);
+    the file is read while tracing.  :func:`abstract` passes ``load_backbone=False``: shapes do
+    not depend on it, and restoring a checkpoint must not need the weight file.
+    """
     rng_init, rng_loop = jax.random.split(rng)
     variables = model.init_variables(make_net(cfg), rng_init, cfg.input_size)
+    if load_backbone and cfg.get("backbone_weights", ""):
+        from zebrajax import backbone
+
+        variables = backbone.load_backbone(variables, cfg.backbone_weights, cfg.net)
     params = variables["params"]
     return TrainState(step=jnp.zeros((), jnp.int32), params=params,
                       batch_stats=variables["batch_stats"], opt_state=tx.init(params),

@@ -1,0 +1,48 @@
+"""Code-length and hierarchical-loss ablation (the paper's Table 2 and Fig. 4b/4c): the
+histogram-weighted ("hierarchical") BCE on and off, at several code lengths d, then ADD(-S) with
+only the first j bits (inference-time truncation via the prefix tables, no retraining).
+
+    python -m zebrajax.sweep experiments/ablation_bits.py --workdir runs/ablation_bits \\
+        dataset_root=/data/bop/lmo --detections detections/lmo_faster_rcnn.json
+    python -m zebrajax.sweep experiments/ablation_bits.py --config-arg cpu      # CPU-sized
+
+Each code length has its own encodings and code maps (``codes_dir``, ``labels_suffix``), made
+before training by zebrajax.prepare.
+"""
+
+import os
+
+from zebrajax import config
+
+PAPER_BITS = (8, 12, 16)
+CPU_BITS = (6, 8)
+
+
+def get_config(arg=None):
+    here = os.path.dirname(os.path.abspath(__file__))
+    if arg == "cpu":
+        c = config.load_module(os.path.join(here, "quickstart.py")).get_config()
+        c.name = "ablation_bits_cpu"
+        c.num_steps = 300
+        c.checkpoint_every = 100
+        c.val_every = 0
+    elif arg in (None, "paper"):
+        c = config.load_module(os.path.join(here, "lmo.py")).get_config()
+        c.name = "ablation_bits"
+    else:
+        raise ValueError(f"experiments/ablation_bits.py: arg must be 'paper' or 'cpu', got {arg!r}")
+    return c
+
+
+def sweep(arg=None):
+    root = get_config(arg).dataset_root
+    for bits in (CPU_BITS if arg == "cpu" else PAPER_BITS):
+        for hier in (True, False):
+            yield {"name": f"bits-{bits}_{'hier' if hier else 'bce'}",
+                   "net.bits": bits, "loss.hist_weighting": hier,
+                   "codes_dir": os.path.join(root, f"zebrajax_codes_{bits}"),
+                   "labels_suffix": f"_codes{bits}"}
+
+
+SWEEP_EVAL = {"solvers": ("ransac_epnp",),
+              "bits_used": (2, 4, 6, 8, 10, 12, 14, 16)}

@@ -1,0 +1,166 @@
+"""zebrajax.sweep: points in their own workdirs, evaluations without retraining, collected tables,
+and a SIGKILL in the middle of a sweep resumed from the interrupted point's checkpoint."""
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from zebrajax import evaluate, sweep
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+from tests.test_train import TINY  # noqa: E402
+
+SWEEP_FILE = '''
+import os
+from zebrajax import config
+
+SWEEP_EVAL = {{"solvers": ("ransac_epnp", "magsac"), "bits_used": (4, 6, 8)}}
+
+
+def get_config(arg=None):
+    return config.load({ycbv!r}, {tiny!r} + ["dataset_root={root}", "synthetic.test_images=3",
+                                             "checkpoint_every={ckpt}", "log_every=1"])
+
+
+def sweep(arg=None):
+    yield {{"name": "radix-2", "net.radix": 2, "num_steps": 3}}
+    yield {{"name": "radix-4", "net.radix": 4, "loss.hist_weighting": False, "num_steps": {steps2}}}
+'''
+
+
+def _write_sweep(tmp_path, steps2=3, ckpt=3, name="tiny_sweep.py"):
+    path = tmp_path / name
+    path.write_text(SWEEP_FILE.format(ycbv=str(ROOT / "experiments" / "ycbv.py"), tiny=TINY,
+                                      root=str(tmp_path / "data"), steps2=steps2, ckpt=ckpt))
+    return str(path)
+
+
+def _lines(p):
+    return p.read_text().splitlines()
+
+
+def test_sweep_trains_points_evaluates_and_collects(tmp_path):
+    cfg_path = _write_sweep(tmp_path)
+    wd = tmp_path / "sw"
+    assert sweep.main([cfg_path, "--workdir", str(wd)]) == 0
+    for name in ("radix-2", "radix-4"):
+        assert (wd / name / "obj_000001" / "checkpoints" / "3").is_dir()
+    rows = list(csv_rows(wd / "results.csv"))
+    # 2 points x 2 solvers x bits used (4, 6, 8: both radices give them in whole digits).
+    assert len(rows) == 12
+    assert {(r["point"], r["solver"], int(r["bits_used"])) for r in rows} == {
+        (p, s, b) for p in ("radix-2", "radix-4") for s in ("ransac_epnp", "magsac") for b in (4, 6, 8)}
+    # Every collected number is the one its evaluation wrote.
+    for r in rows:
+        res = json.loads((wd / r["point"] / "eval" / f"{r['solver']}_bits{r['bits_used']}"
+                          / "results.json").read_text())
+        assert float(r["add_s_recall"]) == pytest.approx(res["mean"]["add_s_recall"], abs=1e-4)
+        assert res["ignore_bits"] == 8 - int(r["bits_used"]) and res["solver"] == r["solver"]
+    # Truncation is the evaluation's ignore_bits: recomputed directly it gives the same numbers.
+    point = sweep.load_sweep(cfg_path)[0]
+    direct = evaluate.run(point["config"], str(wd / "radix-2"), solver="ransac_epnp",
+                          ignore_bits=4, out_dir=str(tmp_path / "direct"), progress=False,
+                          labels=False)
+    coll = [r for r in rows if r["point"] == "radix-2" and r["solver"] == "ransac_epnp"
+            and r["bits_used"] == "4"][0]
+    assert float(coll["auc_add_s"]) == pytest.approx(direct["mean"]["auc_add_s"], abs=1e-4)
+    md = (wd / "results.md").read_text()
+    assert "| point | ransac_epnp | magsac |" in md and "| radix-4 |" in md
+    assert "| point | 4 | 6 | 8 |" in md and "Error rate per bit position" in md
+    full = json.loads((wd / "radix-2" / "eval" / "ransac_epnp_bits8" / "results.json").read_text())
+    collected = json.loads((wd / "results.json").read_text())["per_bit_error"]["radix-2"]
+    np.testing.assert_allclose(collected, full["objects"]["1"]["per_bit_error"])
+    for png in ("bits_used.png", "bit_errors.png"):
+        img = cv2.imread(str(wd / png))
+        assert img is not None and img.shape[0] > 100 and img.std() > 0
+    # Re-running trains nothing and evaluates nothing again; a new solver only evaluates.
+    metrics = {n: _lines(wd / n / "obj_000001" / "metrics.jsonl") for n in ("radix-2", "radix-4")}
+    stamp = os.path.getmtime(wd / "radix-4" / "eval" / "magsac_bits6" / "results.json")
+    assert sweep.main([cfg_path, "--workdir", str(wd), "--solvers", "ransac_epnp,gc_ransac",
+                       "--bits-used", "8"]) == 0
+    for n, lines in metrics.items():
+        assert _lines(wd / n / "obj_000001" / "metrics.jsonl") == lines
+    assert os.path.getmtime(wd / "radix-4" / "eval" / "magsac_bits6" / "results.json") == stamp
+    assert (wd / "radix-4" / "eval" / "gc_ransac_bits8" / "results.json").is_file()
+    assert {r["solver"] for r in csv_rows(wd / "results.csv")} == {"ransac_epnp", "gc_ransac"}
+    # A different sweep in the same workdir is refused.
+    other = _write_sweep(tmp_path, steps2=5, name="other.py")
+    assert sweep.main([other, "--workdir", str(wd)]) == 2
+
+
+def csv_rows(path):
+    import csv
+
+    with open(path) as f:
+        yield from csv.DictReader(f)
+
+
+def test_sweep_config_errors_name_the_point(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text(SWEEP_FILE.format(ycbv=str(ROOT / "experiments" / "ycbv.py"), tiny=TINY,
+                                     root=str(tmp_path / "d"), steps2=3, ckpt=3)
+                   .replace('"net.radix": 2,', '"net.radixx": 2,').replace("{{", "{").replace("}}", "}"))
+    with pytest.raises(ValueError, match="point 0"):
+        sweep.load_sweep(str(bad))
+
+
+@pytest.mark.parametrize("name,arg,points", [("ablation_radix", "cpu", 4), ("ablation_radix", None, 4),
+                                             ("ablation_bits", "cpu", 4), ("ablation_bits", None, 6)])
+def test_shipped_sweeps_build(name, arg, points):
+    pts = sweep.load_sweep(str(ROOT / "experiments" / f"{name}.py"), arg)
+    assert len(pts) == points and len({p["name"] for p in pts}) == points
+    if name == "ablation_radix":
+        assert [p["config"].net.radix for p in pts] == [2, 4, 16, 256]
+        assert all(not p["config"].loss.hist_weighting for p in pts)
+        assert all(p["config"].net.bits == (8 if arg == "cpu" else 16) for p in pts)
+    else:  # every code length has its own encodings and labels
+        assert len({p["config"].codes_dir for p in pts}) == points // 2
+        assert {p["config"].loss.hist_weighting for p in pts} == {True, False}
+
+
+def test_sigkill_mid_sweep_resumes_the_interrupted_point(tmp_path):
+    cfg_path = _write_sweep(tmp_path, steps2=300, ckpt=5)
+    wd = tmp_path / "sw"
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    cmd = [sys.executable, "-m", "zebrajax.sweep", cfg_path, "--workdir", str(wd)]
+    victim = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    ckpts = wd / "radix-4" / "obj_000001" / "checkpoints"
+    deadline = time.time() + 400
+    while time.time() < deadline and victim.poll() is None:
+        done = [p for p in ckpts.glob("*") if p.name.isdigit() and (p / "commit_success.txt").exists()
+                and int(p.name) >= 10] if ckpts.is_dir() else []
+        if done:
+            break
+        time.sleep(0.02)
+    assert victim.poll() is None, "the sweep finished before it could be killed: " + \
+        victim.stderr.read().decode()[-2000:]
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    killed_at = max(int(p.name) for p in ckpts.glob("*") if p.name.isdigit())
+    assert 10 <= killed_at < 300
+    first = wd / "radix-2" / "obj_000001"
+    first_metrics = _lines(first / "metrics.jsonl")
+    first_ckpts = sorted(p.name for p in (first / "checkpoints").iterdir())
+    first_eval = os.path.getmtime(wd / "radix-2" / "eval" / "magsac_bits8" / "results.json")
+    assert not (wd / "radix-4" / "eval").exists()
+    second_log = wd / "radix-4" / "obj_000001" / "metrics.jsonl"
+    before = [json.loads(l)["step"] for l in _lines(second_log)]
+    assert before == list(range(1, len(before) + 1)) and len(before) >= killed_at
+    again = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, timeout=600)
+    assert again.returncode == 0, again.stderr.decode()[-3000:]
+    # The finished point was neither retrained nor re-evaluated.
+    assert _lines(first / "metrics.jsonl") == first_metrics
+    assert sorted(p.name for p in (first / "checkpoints").iterdir()) == first_ckpts
+    assert os.path.getmtime(wd / "radix-2" / "eval" / "magsac_bits8" / "results.json") == first_eval
+    # The interrupted one went on from its newest checkpoint (not from step 0) to the end.
+    after = [json.loads(l)["step"] for l in _lines(second_log)][len(before):]
+    assert after == list(range(killed_at + 1, 301))
+    assert len(list(csv_rows(wd / "results.csv"))) == 12

@@ -1,0 +1,246 @@
+"""PyTorch weight files, and the ImageNet ResNet-34 backbone (config ``backbone_weights``).
+
+The official code builds a torchvision ``resnet34``, loads ``resnet34-333f7ec4.pth`` into it and
+keeps its first six children: ``conv1``, ``bn1``, ReLU, max-pool, ``layer1`` and ``layer2``
+(zebrapose-reference §5.1).  :func:`load_backbone` does the same to a freshly initialised
+zebrajax network: the torchvision tensors
+
+    conv1.weight, bn1.*, layer1.{0..2}.*, layer2.{0..3}.*   (BN running stats included)
+
+replace ``stem_conv``, ``stem_bn``, ``layer1_*`` and ``layer2_*``; everything else (the new
+dilated ``layer4``/``layer5``, ASPP, decoder, head) keeps its random initialisation, and the
+torchvision ``layer3``, ``layer4`` and ``fc`` are ignored, as in the official code.
+
+Weight files are read by :func:`read_state_dict` (shared with :mod:`zebrajax.convert`):
+
+- ``.pth`` / ``.pt`` / ``.ckpt`` / ``.tar`` / ``.bin``: ``torch.load(weights_only=True)``, so
+  PyTorch must be installed (``pip install 'zebrajax[torch]'``); no arbitrary pickles run;
+- ``.safetensors``: read with ``safetensors.numpy`` (no PyTorch needed);
+- ``.npz``: read with ``np.load(allow_pickle=False)`` (no PyTorch needed).
+
+To use PyTorch-only weights on a machine without PyTorch, convert them once elsewhere, e.g.
+``np.savez(out, **{k: v.numpy() for k, v in torch.load(f).items()})``.
+
+Note the input convention: the ImageNet statistics are RGB.  Training from these weights with
+``input_bgr = False`` (the zebrajax default) feeds them the channel order they were trained
+on; the official code fed BGR (zebrapose-reference pitfall 4).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+import numpy as np
+
+from zebrajax import interop
+
+TORCH_SUFFIXES = (".pth", ".pt", ".ckpt", ".tar", ".bin")
+WRAPPER_KEYS = ("model_state_dict", "state_dict", "model")  # dicts that hold the state dict
+
+# torchvision ResNet-34 prefix <-> official BinaryCodeNet prefix (the shared modules of
+# ``net.resnet.resnet``: 0 = conv1, 1 = bn1, 4 = layer1, 5 = layer2).
+TORCHVISION_TO_OFFICIAL = (
+    ("conv1.", "net.resnet.resnet.0."),
+    ("bn1.", "net.resnet.resnet.1."),
+    ("layer1.", "net.resnet.resnet.4."),
+    ("layer2.", "net.resnet.resnet.5."),
+)
+RESNET34_WIDTH = 64  # torchvision ResNet-34 stem / layer1 width (layer2: 128)
+RESNET34_BLOCKS = (3, 4)  # layer1, layer2 blocks
+_REPLACED = re.compile(r"stem_conv|stem_bn|layer1_\d+|layer2_\d+")
+
+
+# --------------------------------------------------------------------------------------------
+# Reading weight files.
+# --------------------------------------------------------------------------------------------
+
+
+def _torch_to_numpy(value, path: str, key: str) -> np.ndarray:
+    import torch
+
+    if not isinstance(value, torch.Tensor):
+        raise ValueError(f"{path}: entry {key!r} is a {type(value).__name__}, not a tensor "
+                         "(expected a state dict, or a dict holding one as 'model_state_dict')")
+    value = value.detach().cpu()
+    if value.dtype == torch.bfloat16:  # NumPy has no bfloat16
+        value = value.float()
+    return value.numpy()
+
+
+def _read_torch(path: str):
+    try:
+        import torch
+    except ImportError:
+        raise ImportError(
+            f"{path}: reading a PyTorch file needs PyTorch (pip install 'zebrajax[torch]'); "
+            "without it, convert the file to .safetensors or .npz first") from None
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ValueError(f"{path}: torch.load(weights_only=True) failed ({type(e).__name__}: {e})"
+                         ) from e
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path}: holds a {type(obj).__name__}, not a state dict")
+    meta = {}
+    for wrapper in WRAPPER_KEYS:
+        if wrapper in obj and isinstance(obj[wrapper], dict):
+            # A training checkpoint: keep its scalar fields (iteration_step, best_score, ...).
+            meta = {k: v for k, v in obj.items() if isinstance(v, (int, float, str, bool))}
+            meta["wrapper_key"] = wrapper
+            meta["other_keys"] = sorted(k for k in obj if k != wrapper)
+            obj = obj[wrapper]
+            break
+    return {str(k): _torch_to_numpy(v, path, str(k)) for k, v in obj.items()}, meta
+
+
+def _read_safetensors(path: str):
+    try:
+        from safetensors.numpy import load_file
+    except ImportError:
+        raise ImportError(f"{path}: reading .safetensors needs the safetensors package "
+                          "(pip install 'zebrajax[safetensors]')") from None
+    try:
+        return dict(load_file(path)), {}
+    except Exception as e:
+        raise ValueError(f"{path}: not a readable .safetensors file ({type(e).__name__}: {e})"
+                         ) from e
+
+
+def _read_npz(path: str):
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}, {}
+    except Exception as e:
+        raise ValueError(f"{path}: not a readable .npz file of plain arrays "
+                         f"({type(e).__name__}: {e})") from e
+
+
+def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """A PyTorch-style state dict from a ``.pth`` (and the other torch suffixes),
+    ``.safetensors`` or ``.npz`` file.
+
+    A dict holding the state dict under ``model_state_dict`` (the ZebraPose checkpoints: also
+    ``optimizer_state_dict``, ``iteration_step``, ``best_score``), ``state_dict`` or ``model`` is
+    unwrapped; a ``module.`` prefix on every key (``nn.DataParallel``) is removed.
+
+    Returns:
+      (state_dict, meta): {key: np.ndarray in the PyTorch layout}, and the scalar fields of a
+      wrapping checkpoint dict (``iteration_step``, ``best_score``, ...; empty for a bare dict).
+    Raises:
+      FileNotFoundError, ImportError (PyTorch / safetensors missing for that format), or
+      ValueError naming the file (and the key) when it is not a state dict.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: weight file not found")
+    lower = path.lower()
+    if lower.endswith(".safetensors"):
+        sd, meta = _read_safetensors(path)
+    elif lower.endswith(".npz"):
+        sd, meta = _read_npz(path)
+    elif lower.endswith(TORCH_SUFFIXES):
+        sd, meta = _read_torch(path)
+    else:
+        raise ValueError(f"{path}: unknown weight-file type; expected one of "
+                         f"{', '.join(TORCH_SUFFIXES)}, .safetensors or .npz")
+    if not sd:
+        raise ValueError(f"{path}: holds no tensors")
+    if all(k.startswith("module.") for k in sd):
+        sd = {k[len("module."):]: v for k, v in sd.items()}
+    return sd, meta
+
+
+# --------------------------------------------------------------------------------------------
+# The ImageNet backbone.
+# --------------------------------------------------------------------------------------------
+
+
+def _flatten(tree, prefix=()):
+    for k, v in tree.items():
+        if hasattr(v, "items"):
+            yield from _flatten(v, prefix + (k,))
+        else:
+            yield prefix + (k,), v
+
+
+def torchvision_name(collection: str, path: tuple[str, ...]) -> str | None:
+    """The torchvision ResNet key of a zebrajax variable, or None for the layers that are not
+    taken from torchvision (everything after ``layer2``)."""
+    if not _REPLACED.fullmatch(path[0]):
+        return None
+    official = interop.official_name(collection, path)
+    for tv, off in TORCHVISION_TO_OFFICIAL:
+        if official.startswith(off):
+            return tv + official[len(off):]
+    raise AssertionError(f"{official}: not under a torchvision prefix")  # unreachable
+
+
+def check_net(net_cfg) -> None:
+    """ImageNet ResNet-34 weights fit only the full-width stem, layer1 and layer2."""
+    width, blocks = int(net_cfg.base_width), tuple(int(b) for b in net_cfg.blocks)
+    if width != RESNET34_WIDTH:
+        raise ValueError(f"backbone_weights needs net.base_width = {RESNET34_WIDTH} (the "
+                         f"ResNet-34 widths), got {width}")
+    if blocks[:2] != RESNET34_BLOCKS:
+        raise ValueError(f"backbone_weights needs net.blocks to start with {RESNET34_BLOCKS} "
+                         f"(ResNet-34 layer1 and layer2), got {blocks}")
+
+
+def backbone_arrays(state_dict: dict, template, path: str = "<state dict>") -> dict:
+    """{(collection, *path): array in the Flax layout} for every stem/layer1/layer2 variable of
+    ``template`` (a {"params", "batch_stats"} tree of arrays or ShapeDtypeStructs), taken from a
+    torchvision-named ``state_dict``.  Raises ValueError naming ``path`` and every missing or
+    mis-shaped key."""
+    out, errors = {}, []
+    for collection in ("params", "batch_stats"):
+        for var_path, value in _flatten(dict(template.get(collection, {}))):
+            key = torchvision_name(collection, var_path)
+            if key is None:
+                continue
+            if key not in state_dict:
+                errors.append(f"missing {key}")
+                continue
+            arr = np.asarray(state_dict[key])
+            if var_path[-1] == "kernel":  # (out, in, kh, kw) -> (kh, kw, in, out)
+                arr = np.transpose(arr, (2, 3, 1, 0)) if arr.ndim == 4 else arr
+            want = tuple(value.shape)
+            if arr.shape != want:
+                errors.append(f"{key} has shape {tuple(np.shape(state_dict[key]))}, the network "
+                              f"needs {want} (Flax layout) for {'/'.join(var_path)}")
+                continue
+            out[(collection,) + var_path] = arr.astype(value.dtype)
+    if errors:
+        shown = errors[:10] + ([f"... {len(errors) - 10} more"] if len(errors) > 10 else [])
+        raise ValueError(f"{path}: not torchvision ResNet-34 weights: " + "; ".join(shown))
+    return out
+
+
+def replace(variables, arrays: dict):
+    """``variables`` with the leaves named in ``arrays`` ({(collection, *path): array})
+    replaced; works on traced values (inside ``jit``), where the arrays become constants."""
+    import jax.numpy as jnp
+
+    def rebuild(tree, prefix):
+        return {k: rebuild(v, prefix + (k,)) if hasattr(v, "items")
+                else (jnp.asarray(arrays[prefix + (k,)]) if prefix + (k,) in arrays else v)
+                for k, v in tree.items()}
+
+    return {c: rebuild(dict(t), (c,)) if c in ("params", "batch_stats") else t
+            for c, t in variables.items()}
+
+
+def load_backbone(variables, path: str | os.PathLike, net_cfg):
+    """Initialised zebrajax variables with the stem, layer1 and layer2 (weights and BatchNorm
+    statistics) taken from torchvision ResNet-34 ImageNet weights in ``path``.
+
+    Args:
+      variables: {"params", "batch_stats"} of :class:`zebrajax.model.ZebraPoseNet`.
+      path: a torchvision ``resnet34`` state dict (``.pth`` via PyTorch, ``.safetensors`` or
+        ``.npz``; see :func:`read_state_dict`).
+      net_cfg: the network config (``net`` of the training config or a ``NetConfig``): needs
+        ``base_width = 64`` and ``blocks[:2] = (3, 4)``.
+    """
+    check_net(net_cfg)
+    sd, _ = read_state_dict(path)
+    return replace(variables, backbone_arrays(sd, variables, os.fspath(path)))
