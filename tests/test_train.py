@@ -193,3 +193,12 @@ def test_validation_needs_its_split(tmp_path):
     cfg = _cfg(tmp_path / "data", ["num_steps=2", "val_every=1", "val_split=val_pbr"])
     with pytest.raises(FileNotFoundError, match="val_pbr"):
         train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)
+
+
+def test_logger_drops_a_half_written_row(tmp_path):
+    (tmp_path / "metrics.jsonl").write_text('{"step": 1, "loss": 2.0}\n{"step": 2, "lo')
+    log = train._Logger(str(tmp_path))
+    log.jsonl.write(json.dumps({"step": 2, "loss": 1.5}) + "\n")
+    log.close()
+    rows = [json.loads(l) for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert rows == [{"step": 1, "loss": 2.0}, {"step": 2, "loss": 1.5}]

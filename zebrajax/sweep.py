@@ -221,7 +221,7 @@ def tables(result: dict) -> str:
         out += ["", "### Error rate per bit position (test split, GT visible mask; Fig. 4c)", "",
                 "| point | " + " | ".join(str(j) for j in range(1, n + 1)) + " |", "|---" * (n + 1) + "|"]
         for p, v in pb.items():
-            out.append(f"| {p} | " + " | ".join(f"{x:.3f}" for x in v) + " |")
+            out.append(f"| {p} | " + " | ".join([f"{x:.3f}" for x in v] + ["-"] * (n - len(v))) + " |")
     return "\n".join(out) + "\n"
 
 

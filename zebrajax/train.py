@@ -92,13 +92,25 @@ def build_data(cfg, obj_id: int):
     return data.make_train_dataset(sources, sizes, transform, cfg.seed)
 
 
+def _drop_partial_line(path: str) -> None:
+    """Cut a text file after its last newline (nothing to do for a missing or complete file)."""
+    if not os.path.isfile(path):
+        return
+    with open(path, "rb+") as f:
+        data = f.read()
+        if data and not data.endswith(b"\n"):
+            f.truncate(data.rfind(b"\n") + 1)
+
+
 class _Logger:
     """metrics.jsonl + TensorBoard (loss terms, per-bit histogram)."""
 
     def __init__(self, workdir: str):
         from tensorboardX import SummaryWriter
 
-        self.jsonl = open(os.path.join(workdir, "metrics.jsonl"), "a")
+        path = os.path.join(workdir, "metrics.jsonl")
+        _drop_partial_line(path)  # a run killed mid-write leaves half a row
+        self.jsonl = open(path, "a")
         self.tb = SummaryWriter(os.path.join(workdir, "tb"))
 
     def write(self, step: int, metrics: dict, steps_per_s: float) -> None:
