@@ -80,16 +80,16 @@ def test_network_path_end_to_end(tmp_path):
 
 
 def test_pred_codes_decodes_bits_and_radix_digits():
-    from zebrajax import evaluate
+    from zebrajax import codes as codes_lib
 
     rng = np.random.default_rng(0)
     codes = rng.integers(0, 256, size=(5, 7)).astype(np.uint32)
     # radix 2: logit > 0 <=> bit set, MSB first (by hand: bit j of code c is (c >> (7 - j)) & 1).
     bits = np.stack([(codes >> (7 - j)) & 1 for j in range(8)], -1)
     logits = np.where(bits == 1, 1.0, -1.0) * rng.uniform(0.1, 3, bits.shape)
-    np.testing.assert_array_equal(evaluate.pred_codes(logits, 2), codes)
+    np.testing.assert_array_equal(codes_lib.logits_to_codes(logits, 2), codes)
     # radix 4: 4 digits of 2 bits, the largest of the 4 logits per digit wins.
     digits = np.stack([(codes >> (6 - 2 * j)) & 3 for j in range(4)], -1)
     logits4 = rng.normal(size=digits.shape + (4,))
     np.put_along_axis(logits4, digits[..., None].astype(np.int64), 10.0, axis=-1)
-    np.testing.assert_array_equal(evaluate.pred_codes(logits4, 4), codes)
+    np.testing.assert_array_equal(codes_lib.logits_to_codes(logits4, 4), codes)

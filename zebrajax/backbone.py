@@ -156,13 +156,6 @@ def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dic
 # --------------------------------------------------------------------------------------------
 
 
-def _flatten(tree, prefix=()):
-    for k, v in tree.items():
-        if hasattr(v, "items"):
-            yield from _flatten(v, prefix + (k,))
-        else:
-            yield prefix + (k,), v
-
 
 def torchvision_name(collection: str, path: tuple[str, ...]) -> str | None:
     """The torchvision ResNet key of a zebrajax variable, or None for the layers that are not
@@ -194,7 +187,7 @@ def backbone_arrays(state_dict: dict, template, path: str = "<state dict>") -> d
     mis-shaped key."""
     out, errors = {}, []
     for collection in ("params", "batch_stats"):
-        for var_path, value in _flatten(dict(template.get(collection, {}))):
+        for var_path, value in interop.flatten(dict(template.get(collection, {}))):
             key = torchvision_name(collection, var_path)
             if key is None:
                 continue

@@ -88,6 +88,17 @@ def digits_to_codes(digits, radix: int = 2, dtype=np.uint32):
     return (digits.astype(dtype) * weights).sum(axis=-1).astype(dtype)
 
 
+def logits_to_codes(code_logits, radix: int = 2):
+    """Network code logits -> (...,) uint32 codes, MSB first (NumPy or JAX arrays).
+
+    ``code_logits``: (..., n) bit logits for radix 2 (a bit is set where sigma(z) > 0.5, i.e.
+    z > 0), or (..., n, radix) digit logits (argmax per digit).
+    """
+    xp = _xp(code_logits)
+    digits = (code_logits > 0) if radix == 2 else xp.argmax(code_logits, axis=-1)
+    return digits_to_codes(digits.astype(xp.uint32), radix)
+
+
 def codes_to_bits(codes, bits: int):
     """(...,) ids -> (..., bits) bit planes (0/1), MSB first."""
     return codes_to_digits(codes, bits, 2)

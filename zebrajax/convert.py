@@ -118,13 +118,6 @@ def infer_net_config(state_dict: dict, path: str = "<state dict>") -> model.NetC
     return cfg
 
 
-def _flatten(tree, prefix=()):
-    for k, v in tree.items():
-        if hasattr(v, "items"):
-            yield from _flatten(v, prefix + (k,))
-        else:
-            yield prefix + (k,), v
-
 
 def template_variables(net_cfg: model.NetConfig, input_size: int = 256):
     """Shapes (ShapeDtypeStructs) of the {"params", "batch_stats"} of the network."""
@@ -138,7 +131,7 @@ def expected_shapes(template) -> dict[str, tuple[int, ...]]:
     """{official canonical key: shape in the PyTorch layout} of every variable of ``template``."""
     out = {}
     for collection in ("params", "batch_stats"):
-        for path, value in _flatten(dict(template.get(collection, {}))):
+        for path, value in interop.flatten(dict(template.get(collection, {}))):
             shape = tuple(value.shape)
             if path[-1] == "kernel":  # Flax (kh, kw, in, out) -> PyTorch (out, in, kh, kw)
                 shape = (shape[3], shape[2], shape[0], shape[1])
@@ -194,19 +187,10 @@ def variables_from_state_dict(state_dict: dict, path: str = "<state dict>",
     net_cfg = net_cfg or infer_net_config(state_dict, path)
     template = template_variables(net_cfg)
     checked = check_state_dict(state_dict, expected_shapes(template), path)
-    zeros = {c: _unflatten({p: np.zeros(v.shape, v.dtype) for p, v in _flatten(dict(t))})
+    zeros = {c: interop.unflatten({p: np.zeros(v.shape, v.dtype) for p, v in interop.flatten(dict(t))})
              for c, t in template.items()}  # from_official wants arrays (for the dtypes)
     return interop.from_official(checked, zeros), net_cfg
 
-
-def _unflatten(flat: dict) -> dict:
-    out: dict = {}
-    for path, v in flat.items():
-        d = out
-        for k in path[:-1]:
-            d = d.setdefault(k, {})
-        d[path[-1]] = v
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -311,11 +295,8 @@ def make_config(net_cfg: model.NetConfig, obj_id: int, step: int = 0, overrides=
 
 
 def _sha256(path: str) -> str:
-    h = hashlib.sha256()
     with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def write_workdir(out: str, variables, cfg, step: int = 0, codes: str | None = None,

@@ -98,14 +98,6 @@ def label_apply_fn(code_map: np.ndarray, bits: int):
 # --------------------------------------------------------------------------------------------
 
 
-def pred_codes(code_logits: np.ndarray, radix: int) -> np.ndarray:
-    """Codes (uint32) of code logits: (..., bits) for radix 2 (sigma > 0.5, i.e. logit > 0),
-    (..., digits, radix) otherwise (argmax per digit), MSB first."""
-    if radix == 2:
-        return codes_lib.bits_to_codes(code_logits > 0)
-    return codes_lib.digits_to_codes(np.argmax(code_logits, axis=-1), radix)
-
-
 def overlay(image, K, est, gt, pts) -> np.ndarray:
     """GT points in green, estimate in magenta."""
     out = image.copy()
@@ -251,12 +243,12 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
                 g = transforms.warp_labels(gt_map, crops[k], c_log.shape[1], fill=-1)
                 sel = g >= 0
                 if sel.any():
-                    pb = codes_lib.codes_to_bits(pred_codes(c_log[k][sel], pred.radix), bits)
+                    pb = codes_lib.codes_to_bits(codes_lib.logits_to_codes(c_log[k][sel], pred.radix), bits)
                     gb = codes_lib.codes_to_bits(g[sel].astype(np.uint32), bits)
                     bit_err += (pb != gb).sum(0)
                     bit_cnt += int(sel.sum())
                 if pics < pictures:
-                    pc = pred_codes(c_log[k], pred.radix).astype(np.int64)
+                    pc = codes_lib.logits_to_codes(c_log[k], pred.radix).astype(np.int64)
                     pc = np.where(m_log[k] > 0, pc, -1)
                     _write_png(os.path.join(out_dir, "pictures", f"obj{obj_id:06d}_{scene_id}_{im_id}_bits.png"),
                                np.repeat(bit_planes_picture(pc, g, bits)[..., None], 3, 2))

@@ -64,10 +64,11 @@ def official_name(collection: str, path: tuple[str, ...]) -> str:
     return f"{module}.{_BN[leaf]}"  # conv and BatchNorm biases are both ".bias"
 
 
-def _flatten(tree, prefix=()):
+def flatten(tree, prefix=()):
+    """Yield (path tuple, leaf) of a nested mapping (dicts, FrozenDicts)."""
     for k, v in tree.items():
-        if isinstance(v, dict) or hasattr(v, "items"):
-            yield from _flatten(v, prefix + (k,))
+        if hasattr(v, "items"):
+            yield from flatten(v, prefix + (k,))
         else:
             yield prefix + (k,), v
 
@@ -91,7 +92,7 @@ def to_official(variables) -> dict[str, np.ndarray]:
     (canonical keys only, no ``num_batches_tracked``)."""
     out = {}
     for collection in ("params", "batch_stats"):
-        for path, value in _flatten(dict(variables.get(collection, {}))):
+        for path, value in flatten(dict(variables.get(collection, {}))):
             key = official_name(collection, path)
             if key in out:
                 raise ValueError(f"two Flax variables map to {key}")
@@ -119,7 +120,7 @@ def from_official(state_dict: dict, template) -> dict:
     errors, used, out = [], set(), {}
     for collection in ("params", "batch_stats"):
         flat = {}
-        for path, value in _flatten(dict(template.get(collection, {}))):
+        for path, value in flatten(dict(template.get(collection, {}))):
             key = official_name(collection, path)
             if key not in sd:
                 errors.append(f"missing {key}")
@@ -130,7 +131,7 @@ def from_official(state_dict: dict, template) -> dict:
                 continue
             used.add(key)
             flat[path] = arr.astype(np.asarray(value).dtype)
-        out[collection] = _unflatten(flat)
+        out[collection] = unflatten(flat)
     unused = sorted(set(sd) - used)
     if unused:
         errors.append(f"unused keys: {unused[:8]}{' ...' if len(unused) > 8 else ''}")
@@ -139,7 +140,8 @@ def from_official(state_dict: dict, template) -> dict:
     return out
 
 
-def _unflatten(flat: dict) -> dict:
+def unflatten(flat: dict) -> dict:
+    """Inverse of :func:`flatten`: {path tuple: leaf} -> nested dicts."""
     out: dict = {}
     for path, v in flat.items():
         d = out

@@ -127,15 +127,6 @@ def solve_pnp(pts3d, pts2d, valid, K, cfg: SolverConfig = SolverConfig()):
     return jax.pure_callback(callback, shapes, pts3d, pts2d, valid, K, vmap_method="sequential")
 
 
-def decode_codes(code_logits, radix: int):
-    """(…, n) bit logits or (…, n, r) digit logits -> (…,) uint32 codes (MSB first)."""
-    if radix == 2:
-        digits = (code_logits > 0).astype(jnp.uint32)  # sigma(z) > 0.5
-    else:
-        digits = jnp.argmax(code_logits, axis=-1).astype(jnp.uint32)
-    return codes_lib.digits_to_codes(digits, radix)
-
-
 def correspondences(mask_logits, code_logits, crop, table, bits: int, radix: int):
     """Dense 2D-3D pairs of one ROI (fixed shapes, for jit).
 
@@ -148,7 +139,7 @@ def correspondences(mask_logits, code_logits, crop, table, bits: int, radix: int
       pts3d (s*s, 3), pts2d (s*s, 2) full-image px, valid (s*s,) bool (= predicted mask).
     """
     s_h, s_w = mask_logits.shape
-    ids = decode_codes(code_logits, radix)
+    ids = codes_lib.logits_to_codes(code_logits, radix)
     pts3d = jnp.asarray(table)[ids.reshape(-1).astype(jnp.int32)]
     v, u = jnp.meshgrid(jnp.arange(s_h, dtype=jnp.float32), jnp.arange(s_w, dtype=jnp.float32),
                         indexing="ij")
