@@ -4,7 +4,7 @@
 
 Correspondences: the demo object's exact 16-bit code map at a known pose, cropped to 128x128 as
 in training (3-5k mask pixels), with bit noise like a trained network's (bit j flipped with
-probability min(0.3, 0.01 * 1.25**j), so low bits are noisier): ms per ROI for each solver (host call and
+probability min(0.3, 0.01 * 1.25**j), so low bits are noisier): ms per ROI for each solver and refinement (host call and
 through the jitted pure_callback), with the pose error.  End to end: ``Predictor.predict`` with
 the full-size paper network (random weights, 256x256 crops) for 1 and 4 ROIs, split into
 crop + network and lookup + PnP.  Prints Markdown tables.
@@ -62,15 +62,18 @@ def main():
     P3, P2 = np.asarray(p3)[v], np.asarray(p2)[v]
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores; {v.sum()} correspondences, "
           f"median of {args.repeats}")
-    print("| solver | host ms / ROI | jitted callback ms / ROI | inliers | rot err deg | trans err mm |")
-    print("|---|---|---|---|---|---|")
-    for name in pnp.SOLVERS:
-        cfg = pnp.SolverConfig(name=name, iterations=150 if name == "ransac_epnp" else 400)
+    print("| solver | refine | host ms / ROI | jitted callback ms / ROI | inliers | rot err deg | "
+          "trans err mm |")
+    print("|---|---|---|---|---|---|---|")
+    runs = [(name, "lm") for name in pnp.SOLVERS] + [("ransac_epnp", "sqpnp")]
+    for name, refine in runs:
+        cfg = pnp.SolverConfig(name=name, iterations=150 if name == "ransac_epnp" else 400,
+                               refine=refine)
         (Rr, tr, n, reason), t_host = _med(lambda: pnp.solve_host(P3, P2, K, cfg), args.repeats)
         f = jax.jit(lambda a, b, c_: pnp.solve_pnp(a, b, c_, jnp.asarray(K, jnp.float32), cfg))
         jax.block_until_ready(f(p3, p2, valid))
         _, t_jit = _med(lambda: jax.block_until_ready(f(p3, p2, valid)), args.repeats)
-        print(f"| {name} | {1e3 * t_host:.1f} | {1e3 * t_jit:.1f} | {n} | {metrics.re(Rr, R):.3f} | "
+        print(f"| {name} | {refine} | {1e3 * t_host:.1f} | {1e3 * t_jit:.1f} | {n} | {metrics.re(Rr, R):.3f} | "
               f"{metrics.te(tr, t):.2f} |")
 
     cfg = config.load(os.path.join(EXP, "ycbv.py"))

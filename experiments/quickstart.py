@@ -4,21 +4,23 @@
     python -m zebrajax.evaluate experiments/quickstart.py --workdir runs/quickstart
 
 Synthesizes training and held-out scenes of the (textured) demo objects (zebrajax.demo), upright,
-seen from above and close up (35-60 % of the image height), into runs/quickstart_data_v4,
+seen from above and close up (35-60 % of the image height), into runs/quickstart_data_v5,
 encodes object 1 (8-bit codes), renders its code maps, and trains a small network (width 16, one
-block per stage, 64x64 crops, Adam 2e-3 with cosine decay) on the CPU.
+block per stage, a width-32 decoder, 64x64 crops, Adam 2e-3 with cosine decay) on the CPU.
+Training crops: a narrower dynamic zoom-in than the official one.  Poses: RANSAC/EPnP with a
+2.5-cell threshold and an SQPnP refinement (zebrajax.pnp).
 """
 
 from zebrajax import config
 
 
 def get_config(arg=None):
-    c = config.cpu_synthetic("quickstart", "runs/quickstart_data_v4")
+    c = config.cpu_synthetic("quickstart", "runs/quickstart_data_v5")
     c.dataset = "demo"
     c.objects = (1,)
     c.synthetic.demo = True
     c.synthetic.images = 600
-    c.synthetic.test_images = 40
+    c.synthetic.test_images = 200  # ~190 instances: +-3.5 points, against +-7 for 40 images
     c.synthetic.width = 320
     c.synthetic.height = 240
     c.synthetic.min_objects = 2
@@ -30,7 +32,15 @@ def get_config(arg=None):
     c.synthetic.max_size = 0.6
     c.input_size = 64
     c.padding = 1.1  # the object fills more of the 32x32 output (measured: 15 -> 17.5 % ADD(-S))
+    # The official zoom-in (scale U[0.75, 1.25], shift +-25 %) assumes padding 1.5; at 1.1 it cuts
+    # the object out of most crops.  Crops of 0.99-1.27 x the box, shifted +-10 %, stay near the
+    # evaluation crop (measured on a validation split: 50.5 -> 57.9 % ADD(-S)).
+    c.zoom_scale = (0.9, 1.15)
+    c.zoom_shift = 0.1
     c.net.bits = 8
+    # The two upsampling blocks at 1/4 and 1/2 resolution took 65 % of the FLOPs and most of the
+    # backward time at the paper's 4 x width; at width 32 a step is 2.2x faster (benchmarks/).
+    c.net.decoder_width = 32
     # The held-out scenes come from the same synthesizer, so the reference's heavy colour
     # augmentation only slows learning here (measured: 5 % -> 10 % ADD(-S) without it, together
     # with the masked mean of the code loss).
@@ -39,5 +49,11 @@ def get_config(arg=None):
     c.optim.learning_rate = 2e-3
     c.optim.schedule = "cosine"
     c.optim.warmup_steps = 50
-    c.num_steps = 1200
+    c.num_steps = 2500
+    # One output cell covers 3-5 image px here (the paper: 1-2), so the inlier threshold is in
+    # cells, and the SQPnP refinement removes the LM fit's depth bias (measured on a validation
+    # split: ADD(-S) 31.6 % -> 54.7 % for the same network; benchmarks/RESULTS.md).
+    c.pnp.threshold = 2.5
+    c.pnp.threshold_units = "output"
+    c.pnp.refine = "sqpnp"
     return c

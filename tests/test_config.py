@@ -50,3 +50,19 @@ def test_mistyped_overrides_are_errors():
     c = config.load(str(EXP / "ycbv.py"))
     with pytest.raises(AttributeError):
         c.not_a_field = 1  # locked
+
+
+def test_network_fields_reach_the_model_and_old_configs_keep_the_paper_defaults():
+    import ml_collections
+
+    from zebrajax import model, train_state
+
+    c = config.load(str(EXP / "ycbv.py"), ["net.decoder_width=32", "net.aspp_rates=2,4,6"])
+    n = train_state.net_config(c)
+    assert (n.decoder_width, n.decoder_features, n.aspp_rates) == (32, 32, (2, 4, 6))
+    assert train_state.net_config(config.load(str(EXP / "ycbv.py"))) == model.NetConfig(bits=16)
+    # A config saved before these fields existed (restored from a workdir's JSON).
+    old = ml_collections.ConfigDict({"net": {"bits": 8, "radix": 2, "base_width": 16,
+                                             "blocks": (1, 1, 1, 1)}})
+    n = train_state.net_config(old)
+    assert (n.decoder_features, n.aspp_rates) == (64, (6, 12, 18))

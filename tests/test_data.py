@@ -162,6 +162,29 @@ def _bilinear(img, x, y):
             + (1 - fx) * fy * pad[y1, x0] + fx * fy * pad[y1, x1])
 
 
+def test_zoom_range_is_configurable(dataset):
+    raw = data.BopSource(data.index_split(dataset, "train_pbr", 2, 0.3))[0]
+    plain = T.TrainTransform(augment_color=False, zoom_in=False, padding=1.1)
+    fixed = T.TrainTransform(augment_color=False, padding=1.1, zoom_scale=(1.0, 1.0), zoom_shift=0.0)
+    a = plain.random_map(raw, np.random.default_rng(0))
+    b = fixed.random_map(raw, np.random.default_rng(0))  # a degenerate zoom is the plain crop
+    np.testing.assert_array_equal(a["crop"], b["crop"])
+    np.testing.assert_array_equal(a["image"], b["image"])
+    narrow = T.TrainTransform(augment_color=False, padding=1.1, zoom_scale=(0.9, 1.15), zoom_shift=0.1)
+    x, y, w, h = raw["bbox_visib"]
+    for k in range(20):
+        cx, cy, bw, bh = narrow_box = T.zoom_in_box(raw["bbox_visib"], np.random.default_rng(k),
+                                                    narrow.zoom_scale, narrow.zoom_shift, 1.1)
+        assert 0.9 * 1.1 * w - 1e-9 <= bw <= 1.15 * 1.1 * w + 1e-9, narrow_box
+        assert abs(cx - (x + w / 2)) <= 0.1 * w + 1e-9 and abs(cy - (y + h / 2)) <= 0.1 * h + 1e-9
+        # random_map draws that very box from the same generator (colour augmentation off).
+        s = narrow.random_map(raw, np.random.default_rng(k))
+        want = T.crop_affines(narrow_box, narrow.input_size, narrow.method, (320, 240))[1]
+        np.testing.assert_allclose(s["crop"], want, rtol=1e-6, atol=1e-4)
+    with pytest.raises(ValueError, match="zoom_scale"):
+        T.TrainTransform(zoom_scale=(1.2, 1.0))
+
+
 @pytest.mark.parametrize("method", T.CROP_METHODS)
 def test_training_sample_is_consistent_with_the_full_image(dataset, method):
     src = data.BopSource(data.index_split(dataset, "train_pbr", 2, 0.3))

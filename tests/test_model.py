@@ -103,6 +103,27 @@ def test_small_config_shapes_and_modes(tiny):
         jax.eval_shape(net.apply, v, jnp.zeros((1, 60, 60, 3)))
 
 
+def test_decoder_width_narrows_only_the_upsampling_blocks():
+    x = jnp.zeros((1, 64, 64, 3), jnp.float32)
+
+    def shapes(**kw):
+        net = model.ZebraPoseNet(model.NetConfig(bits=8, base_width=8, blocks=(1, 1, 1, 1), **kw))
+        v = jax.eval_shape(net.init, jax.random.key(0), x)
+        return {"/".join(str(getattr(k, "key", k)) for k in path): leaf.shape
+                for path, leaf in jax.tree_util.tree_flatten_with_path(v["params"])[0]}
+
+    paper, default, narrow = shapes(), shapes(decoder_width=32), shapes(decoder_width=12)
+    assert default == paper  # 4 x base_width = 32 is the default
+    differ = {k for k in paper if paper[k] != narrow[k]}
+    assert differ and all(k.startswith(("upsample_", "conv_1x1_4")) for k in differ), differ
+    # upsample_1 reads the 4w = 32 ASPP features and writes 12; upsample_2 reads 12 + 8 (x_64).
+    # (A transposed kernel is stored (kh, kw, out, in).)
+    assert narrow["upsample_1/deconv/kernel"] == (3, 3, 12, 32)
+    assert narrow["upsample_2/deconv/kernel"] == (3, 3, 12, 12 + 8)
+    assert narrow["upsample_2/conv2/kernel"] == (3, 3, 12, 12)
+    assert narrow["conv_1x1_4/kernel"] == (1, 1, 12 + 8, 1 + 8)  # + x_128 (w = 8)
+
+
 def test_official_round_trip(tiny):
     net, v = tiny
     sd = interop.to_official(v)

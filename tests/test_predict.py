@@ -104,6 +104,87 @@ def test_solvers_agree_and_are_deterministic():
     assert r3 == 1 and pnp.FAIL_REASONS[r3] == "too few correspondences"
 
 
+def test_threshold_in_output_cells():
+    from zebrajax import transforms
+
+    # A 90 x 60 px box, padded 1.5 -> a 135 px square crop, to a 64 px input / 32 px output map:
+    # one output cell covers 135 / 32 image pixels.
+    box = transforms.pad_box(np.array([100.0, 80.0, 90.0, 60.0]), 1.5)
+    _, a_out = transforms.crop_affines(box, 64, "crop_square_resize", (640, 480))
+    ppc = float(pnp.px_per_cell(jnp.asarray(a_out)))
+    assert ppc == pytest.approx(135.0 / 32, rel=1e-5)
+    # The same correspondences, solved with 1.5 cells and with 1.5 * 135 / 32 image px.
+    rng = np.random.default_rng(3)
+    P = rng.uniform(-60, 60, (800, 3))
+    R, t = _pose(1, [20, -10, 700])
+    uv = metrics.project(K, metrics.transform_points(R, t, P)) + rng.normal(0, 3.0, (800, 2))
+    cells = pnp.SolverConfig(threshold=1.5, threshold_units="output")
+    pixels = pnp.SolverConfig(threshold=1.5 * 135.0 / 32)
+    got, want = pnp.solve_host(P, uv, K, cells, ppc), pnp.solve_host(P, uv, K, pixels)
+    np.testing.assert_array_equal(got[0], want[0])
+    assert got[2] == want[2]
+    # In image units the scale is ignored; 2 px finds fewer inliers than 6.3 px in 3 px noise.
+    small = pnp.solve_host(P, uv, K, pnp.SolverConfig(threshold=1.5), ppc)
+    assert small[2] < got[2]
+    with pytest.raises(ValueError, match="threshold_units"):
+        pnp.SolverConfig(threshold_units="mm")
+    with pytest.raises(ValueError, match="threshold must be > 0"):
+        pnp.SolverConfig(threshold=0.0)
+
+
+def test_sqpnp_refinement_removes_the_depth_bias_of_noisy_3d_points():
+    """Noise on the 3D points (wrong code bits) biases the image-space LM fit far away: the
+    fitted scale f/z of x ~ f X / z is attenuated by var(X) / (var(X) + sigma^2), errors in the
+    variables, so z grows by z sigma^2 / var(X).  SQPnP's object-space error has no such bias."""
+    Kq = np.array([[286.0, 0.0, 160.0], [0.0, 287.0, 120.0], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(0)
+    t = np.array([10.0, -5.0, 360.0])
+    sigma, half = 10.0, 50.0
+    dz = {"lm": [], "sqpnp": []}
+    for _ in range(12):
+        P = rng.uniform(-half, half, (600, 3))
+        uv = metrics.project(Kq, metrics.transform_points(np.eye(3), t, P))
+        noisy = P + rng.normal(0.0, sigma, P.shape)
+        for refine in dz:
+            cfg = pnp.SolverConfig(threshold=1000.0, refine=refine)  # every point an inlier
+            _, t_est, _, reason = pnp.solve_host(noisy, uv, Kq, cfg)
+            assert reason == 0
+            dz[refine].append(t_est[2] - t[2])
+    var = (2 * half) ** 2 / 12.0  # of a uniform coordinate
+    attenuation = t[2] * sigma**2 / var  # 43 mm
+    assert np.mean(dz["lm"]) == pytest.approx(attenuation, rel=0.15)
+    assert abs(np.mean(dz["sqpnp"])) < 0.1 * attenuation
+    with pytest.raises(ValueError, match="refine"):
+        pnp.SolverConfig(refine="gauss-newton")
+
+
+def test_solver_from_config(enc):
+    import ml_collections
+
+    from zebrajax import config
+
+    c = config.base()
+    assert pnp.from_config(c) == pnp.SolverConfig()  # the paper's: RANSAC/EPnP, 2 px, 150
+    config.apply_overrides(c, ["pnp.threshold=1.5", "pnp.threshold_units=output",
+                               "pnp.iterations=300", "pnp.refine=sqpnp"])
+    got = pnp.from_config(c, "magsac")
+    assert (got.name, got.threshold, got.threshold_units, got.iterations, got.refine) == (
+        "magsac", 1.5, "output", 300, "sqpnp")
+    old = ml_collections.ConfigDict({"net": {"bits": 8}})  # saved before the pnp section
+    assert pnp.from_config(old) == pnp.SolverConfig()
+    c.pnp.threshold_units = "cm"
+    with pytest.raises(ValueError, match="threshold_units"):
+        pnp.from_config(c)
+    # A predictor solves with its training config's section unless told otherwise.
+    empty = np.full((480, 640), -1, np.int32)
+    pred = predict.Predictor(oracle(empty, 16), enc, config={"pnp": {"refine": "sqpnp"}})
+    image = np.zeros((480, 640, 3), np.uint8)
+    pred.predict(image, K, [[100, 100, 50, 50]])
+    pred.predict(image, K, [[100, 100, 50, 50]], solver="magsac")
+    assert [(k[0].name, k[0].refine) for k in pred._post] == [("ransac_epnp", "sqpnp"),
+                                                            ("magsac", "sqpnp")]
+
+
 def test_callback_under_jit_and_vmap():
     import jax
 

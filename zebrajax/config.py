@@ -42,7 +42,9 @@ def base() -> ml_collections.ConfigDict:
     c.input_size = 256  # network input (crop) size; the output is input_size / 2
     c.crop_method = "crop_square_resize"  # or "crop_resize" (the paper configs: aspect distorted)
     c.padding = 1.5  # box padding ratio
-    c.zoom_in = True  # dynamic zoom-in (scale U[0.75, 1.25], shift U[-0.25, 0.25])
+    c.zoom_in = True  # dynamic zoom-in (scale U[zoom_scale], shift U[-zoom_shift, zoom_shift])
+    c.zoom_scale = (0.75, 1.25)  # the official aug_Bbox; times padding = the crop / box size
+    c.zoom_shift = 0.25  # fraction of the box's width / height
     c.augment_color = True  # the reference's colour augmentation (p = 0.8)
     c.input_bgr = False  # True: feed BGR like the official code (only for official weights)
     c.num_workers = 4  # loader worker processes (0 = in the main process)
@@ -69,6 +71,8 @@ def base() -> ml_collections.ConfigDict:
     c.net.radix = 2  # 2, 4, 16 or 256 (radix ablation)
     c.net.base_width = 64  # 64 = ResNet-34 widths
     c.net.blocks = (3, 4, 6, 3)  # layer1, layer2, layer4, layer5 blocks
+    c.net.decoder_width = 0  # upsampling blocks' width; 0 = 4 x base_width (the paper's)
+    c.net.aspp_rates = (6, 12, 18)  # ASPP dilations at output stride 8 (the paper's, for 256 px)
     c.backbone_weights = ""  # torchvision ResNet-34 weights for stem/layer1/layer2 ("" = random)
     c.dtype = "float32"  # compute dtype of the network ("bfloat16" on GPUs/TPUs)
     # ---- loss
@@ -80,6 +84,13 @@ def base() -> ml_collections.ConfigDict:
     c.loss.code_weight = 3.0  # alpha
     c.loss.masked_mean = False  # False: mean over all pixels, as the official code
     c.loss.mask_target = "visible"  # or "full"
+    # ---- pose solver (zebrajax.pnp.SolverConfig; evaluate --solver overrides the name)
+    c.pnp = ml_collections.ConfigDict()
+    c.pnp.solver = "ransac_epnp"  # "ransac_epnp" (the paper's), "magsac" or "gc_ransac"
+    c.pnp.threshold = 2.0  # reprojection inlier threshold (the paper: 2 px)
+    c.pnp.threshold_units = "image"  # "image" px, or "output" cells (scaled by each ROI's crop)
+    c.pnp.iterations = 150
+    c.pnp.refine = "lm"  # final fit on the inliers: "lm" (the paper's), "sqpnp" or "none"
     # ---- optimisation
     c.optim = ml_collections.ConfigDict()
     c.optim.learning_rate = 2e-4  # Adam peak learning rate (the paper: fixed 2e-4)

@@ -156,12 +156,14 @@ def _write_png(path: str, rgb: np.ndarray) -> None:
 
 
 def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=None,
-                    solver: str = "ransac_epnp", codes_from_labels: bool = False,
+                    solver: str | pnp.SolverConfig | None = None, codes_from_labels: bool = False,
                     ignore_bits: int = 0, pictures: int = 4, progress: bool = True,
                     labels_dir: str | None = None, use_labels: bool = True,
                     max_images: int | None = None) -> dict:
     """Evaluate one object on ``cfg.test_split``; returns its result dict.
 
+    ``solver``: a :class:`zebrajax.pnp.SolverConfig`, a solver name (with the threshold and
+    iterations of ``cfg.pnp``), or None for ``cfg.pnp`` as it is.
     ``use_labels=False`` skips the ground-truth code maps (no per-bit errors or bit pictures);
     ``max_images`` scores only the first images that show the object (validation in training).
     """
@@ -171,6 +173,8 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
     from zebrajax import meshes, predict, prepare, render
 
     root, split = cfg.dataset_root, cfg.test_split
+    if not isinstance(solver, pnp.SolverConfig):
+        solver = pnp.from_config(cfg, solver)
     info = bop.load_models_info(os.path.join(root, "models", "models_info.json"))
     if obj_id not in info:
         raise ValueError(f"{root}/models/models_info.json has no obj {obj_id}")
@@ -306,7 +310,7 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
     return {"summary": summary, "instances": results, "bop_rows": bop_rows}
 
 
-def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ransac_epnp",
+def run(cfg, workdir: str, detections_path: str | None = None, solver: str | None = None,
         codes_from_labels: bool = False, ignore_bits: int = 0, out_dir: str | None = None,
         progress: bool = True, labels: bool = True, checkpoint: str = "auto") -> dict:
     """Evaluate every object of ``cfg``; write and return the results.
@@ -318,8 +322,9 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ra
     """
     from zebrajax import predict, prepare, render_labels
 
-    if solver not in pnp.SOLVERS:
+    if solver is not None and solver not in pnp.SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose one of {pnp.SOLVERS}")
+    solver_cfg = pnp.from_config(cfg, solver)
     split = cfg.test_split
     out_dir = out_dir or os.path.join(workdir, f"eval_{split}" + ("_labels" if codes_from_labels else ""))
     os.makedirs(out_dir, exist_ok=True)
@@ -351,7 +356,7 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ra
     for obj_id in cfg.objects:
         pred = None if codes_from_labels else predict.load(
             os.path.join(workdir, f"obj_{obj_id:06d}"), which=checkpoint)
-        r = evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver, codes_from_labels,
+        r = evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver_cfg, codes_from_labels,
                             ignore_bits, progress=progress, labels_dir=labels_dir)
         if pred is not None:
             r["summary"]["checkpoint"] = {k: pred.checkpoint[k] for k in ("which", "step")}
@@ -363,7 +368,10 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str = "ra
     mean = {k: float(np.nanmean([v[k] for v in per_obj.values()])) for k in keys}
     mean["instances"] = int(sum(v["instances"] for v in per_obj.values()))
     ds = bop.DATASETS.get(cfg.dataset)
-    result = {"dataset": cfg.dataset, "split": split, "solver": solver,
+    result = {"dataset": cfg.dataset, "split": split, "solver": solver_cfg.name,
+              "pnp": {"threshold": solver_cfg.threshold,
+                      "threshold_units": solver_cfg.threshold_units,
+                      "iterations": solver_cfg.iterations, "refine": solver_cfg.refine},
               "detections": detections_path or "ground-truth bbox_visib",
               "codes_from_labels": codes_from_labels, "ignore_bits": ignore_bits,
               "symmetric_obj_ids": list(ds.symmetric_obj_ids) if ds else [],
@@ -407,7 +415,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
     p.add_argument("--workdir", required=True, help="the training workdir (holds obj_XXXXXX/)")
     p.add_argument("--detections", default=None, help="BOP'22 or legacy detection JSON")
-    p.add_argument("--solver", default="ransac_epnp", choices=pnp.SOLVERS)
+    p.add_argument("--solver", default=None, choices=pnp.SOLVERS,
+                   help="default: the config's pnp.solver (threshold etc.: pnp.* overrides)")
     p.add_argument("--codes-from-labels", action="store_true",
                    help="ground-truth code maps and visible masks instead of the network")
     p.add_argument("--ignore-bits", type=int, default=0)

@@ -133,6 +133,14 @@ class NetConfig:
     base_width: int = 64  # stem/layer1 width; layer2 2x, layer4 4x, layer5 8x, ASPP/decoder 4x
     blocks: tuple[int, int, int, int] = (3, 4, 6, 3)  # layer1, layer2, layer4, layer5
     aspp_rates: tuple[int, int, int] = (6, 12, 18)
+    # Width of the two upsampling blocks; 0 = 4 x base_width (the paper's 256).  They run at 1/4
+    # and 1/2 of the input resolution and cost most of a small network's time, so CPU configs
+    # narrow them; published weights always have the paper's width.
+    decoder_width: int = 0
+
+    @property
+    def decoder_features(self) -> int:
+        return self.decoder_width or 4 * self.base_width
 
     @property
     def num_digits(self) -> int:
@@ -176,9 +184,9 @@ class ZebraPoseNet(nn.Module):
             x = BasicBlock(8 * w, dilation=4, downsample=i == 0, dtype=self.dtype,
                            name=f"layer5_{i}")(x, train)
         x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, name="aspp")(x, train)
-        x = UpBlock(4 * w, dtype=self.dtype, name="upsample_1")(x, train)
+        x = UpBlock(cfg.decoder_features, dtype=self.dtype, name="upsample_1")(x, train)
         x = jnp.concatenate([x, x_64], axis=-1)
-        x = UpBlock(4 * w, dtype=self.dtype, name="upsample_2")(x, train)
+        x = UpBlock(cfg.decoder_features, dtype=self.dtype, name="upsample_2")(x, train)
         x = jnp.concatenate([x, x_128], axis=-1)
         cin = x.shape[-1]
         head = lambda f, name: nn.Conv(  # noqa: E731

@@ -11,14 +11,27 @@ instead adds a structured +-0.5 px quantisation error: with the exact code map i
 network it gave up to 0.13 deg rotation error, against 0.01-0.02 deg with the pixel centres.
 
 ``solve_pnp`` is a ``jax.pure_callback`` around OpenCV with fixed output shapes, an ``ok`` flag
-and no exception ever raised inside jit.  Solvers (each followed by Levenberg-Marquardt
-refinement on the inliers, with fixed seeds so two runs give the same poses):
+and no exception ever raised inside jit.  Solvers (each followed by a refinement on the
+inliers, with fixed seeds so two runs give the same poses):
 
 - ``ransac_epnp``: ``cv2.solvePnPRansac`` with EPnP hypotheses, 2 px, 150 iterations (the paper's
   RANSAC/PnP);
 - ``magsac``: OpenCV USAC with MAGSAC++ scoring and sigma-consensus local optimisation;
 - ``gc_ransac``: OpenCV USAC with graph-cut local optimisation over a spatial neighbourhood
   graph (the closest pip-installable stand-in for Progressive-X, which is GC-RANSAC based).
+
+Refinement (``SolverConfig.refine``): ``"lm"``, Levenberg-Marquardt on the image-space
+reprojection error (the paper's), or ``"sqpnp"``, OpenCV's SQPnP, the global minimum of the
+object-space (line-of-sight) error.  A wrong low-order bit moves a pixel's 3D point to a nearby
+group: noise on the 3D points, not on the pixels.  The image-space fit then regresses the pixels
+on noisy points and attenuates the fitted scale f / z by var(X) / (var(X) + sigma^2) (errors in
+the variables), so the object is placed too far; the object-space error has no such bias (the
+expected noise term does not depend on the pose).  On the quick start's network the LM poses lie
+a median 14 mm too far (object at 360 mm), the SQPnP ones 2 mm (benchmarks/RESULTS.md).
+
+Thresholds (``SolverConfig.threshold_units``): in full-image pixels (the paper's 2 px, for
+128 x 128 outputs of LM-O-sized boxes, about 1-2 image px per output cell), or in output cells,
+scaled per ROI by the crop, for configs whose cells cover several image pixels.
 """
 
 from __future__ import annotations
@@ -32,32 +45,65 @@ import numpy as np
 from zebrajax import codes as codes_lib
 
 SOLVERS = ("ransac_epnp", "magsac", "gc_ransac")
+THRESHOLD_UNITS = ("image", "output")
+REFINERS = ("lm", "sqpnp", "none")
 
 
 @dataclasses.dataclass(frozen=True)
 class SolverConfig:
     name: str = "ransac_epnp"
-    threshold: float = 2.0  # px, reprojection inlier threshold
+    threshold: float = 2.0  # reprojection inlier threshold, in ``threshold_units``
+    # "image": full-image pixels (the paper's 2 px).  "output": output-map cells, converted per
+    # ROI to image pixels by the crop's scale, so the threshold follows the correspondences'
+    # noise, which grows with the ROI's size in the image (one cell = crop size / output size).
+    threshold_units: str = "image"
     iterations: int = 150  # RANSAC iterations (USAC: maximum)
     confidence: float = 0.99
     min_points: int = 6  # fewer correspondences -> ok = False
-    refine: bool = True  # LM refinement on the inliers
+    # The final fit on the inliers: "lm" (Levenberg-Marquardt on the image-space reprojection
+    # error, the paper's), "sqpnp" (the global minimum of the object-space error, cv2 SQPnP:
+    # unbiased in depth when the noise is in the 3D points, see the module doc) or "none".
+    refine: str = "lm"
     seed: int = 0
 
     def __post_init__(self):
         if self.name not in SOLVERS:
             raise ValueError(f"unknown PnP solver {self.name!r}; choose one of {SOLVERS}")
+        if self.threshold_units not in THRESHOLD_UNITS:
+            raise ValueError(f"unknown threshold_units {self.threshold_units!r}; choose one of "
+                             f"{THRESHOLD_UNITS}")
+        if not self.threshold > 0:
+            raise ValueError(f"PnP threshold must be > 0, got {self.threshold}")
+        if self.refine not in REFINERS:
+            raise ValueError(f"unknown refine {self.refine!r}; choose one of {REFINERS}")
+
+
+def from_config(cfg, name: str | None = None) -> SolverConfig:
+    """The solver of an experiment config's ``pnp`` section; ``name`` replaces its solver.
+
+    Configs saved before the section existed give the paper's solver (2 px, 150 iterations).
+    """
+    p = cfg.get("pnp") if hasattr(cfg, "get") else None
+    p = p.to_dict() if p is not None and hasattr(p, "to_dict") else dict(p or {})
+    return SolverConfig(name=name or p.get("solver", "ransac_epnp"),
+                        threshold=float(p.get("threshold", 2.0)),
+                        threshold_units=p.get("threshold_units", "image"),
+                        iterations=int(p.get("iterations", 150)),
+                        refine=str(p.get("refine", "lm")))
 
 
 FAIL_REASONS = ("", "too few correspondences", "solver found no pose", "solver error",
                 "non-finite pose")
 
 
-def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverConfig = SolverConfig()):
+def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverConfig = SolverConfig(),
+               px_per_cell: float = 1.0):
     """PnP on the host.  Never raises.
 
     Args:
       pts3d: (N, 3) model points, mm.  pts2d: (N, 2) image points, px (OpenCV centres).  K: (3, 3).
+      px_per_cell: image pixels per output-map cell of this ROI (used where
+        ``cfg.threshold_units == "output"``).
     Returns:
       (R (3, 3) float64, t (3,) float64 mm, inliers int, reason code int: 0 = ok, else an index
       into FAIL_REASONS).
@@ -68,17 +114,18 @@ def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverC
     pts3d = np.ascontiguousarray(pts3d, np.float64).reshape(-1, 3)
     pts2d = np.ascontiguousarray(pts2d, np.float64).reshape(-1, 2)
     K = np.asarray(K, np.float64).reshape(3, 3)
+    threshold = cfg.threshold * (float(px_per_cell) if cfg.threshold_units == "output" else 1.0)
     if len(pts3d) < max(cfg.min_points, 4):
         return R_fail, t_fail, 0, 1
     try:
         if cfg.name == "ransac_epnp":
             cv2.setRNGSeed(cfg.seed)
             ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-                pts3d, pts2d, K, None, reprojectionError=cfg.threshold,
+                pts3d, pts2d, K, None, reprojectionError=threshold,
                 iterationsCount=cfg.iterations, confidence=cfg.confidence, flags=cv2.SOLVEPNP_EPNP)
         else:
             p = cv2.UsacParams()
-            p.threshold = cfg.threshold
+            p.threshold = threshold
             p.maxIterations = cfg.iterations
             p.confidence = cfg.confidence
             p.randomGeneratorState = cfg.seed
@@ -96,9 +143,15 @@ def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverC
     if not ok or inliers is None or len(inliers) < 4:
         return R_fail, t_fail, 0 if inliers is None else len(inliers), 2
     inl = np.asarray(inliers).reshape(-1)
-    if cfg.refine and len(inl) >= 6:
+    if cfg.refine != "none" and len(inl) >= 6:
         try:
-            rvec, tvec = cv2.solvePnPRefineLM(pts3d[inl], pts2d[inl], K, None, rvec, tvec)
+            if cfg.refine == "lm":
+                rvec, tvec = cv2.solvePnPRefineLM(pts3d[inl], pts2d[inl], K, None, rvec, tvec)
+            else:
+                ok2, r2, t2 = cv2.solvePnP(pts3d[inl], pts2d[inl], K, None,
+                                           flags=cv2.SOLVEPNP_SQPNP)
+                if ok2:
+                    rvec, tvec = r2, t2
         except cv2.error:
             pass  # keep the RANSAC pose
     R, _ = cv2.Rodrigues(rvec)
@@ -108,23 +161,36 @@ def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverC
     return R, t, len(inl), 0
 
 
-def solve_pnp(pts3d, pts2d, valid, K, cfg: SolverConfig = SolverConfig()):
+def solve_pnp(pts3d, pts2d, valid, K, cfg: SolverConfig = SolverConfig(), px_per_cell=1.0):
     """jit/vmap-compatible PnP: a ``jax.pure_callback`` with fixed output shapes.
 
     Args:
       pts3d: (N, 3) float32, pts2d: (N, 2) float32, valid: (N,) bool (padding rows False), K (3, 3).
+      px_per_cell: () image pixels per output cell (:func:`px_per_cell`), for
+        ``threshold_units="output"``.
     Returns:
       R (3, 3) float32, t (3,) float32 mm, inliers () int32, reason () int32 (0 = ok).
     """
 
-    def callback(p3, p2, v, k):
+    def callback(p3, p2, v, k, ppc):
         v = np.asarray(v, bool)
-        R, t, n, reason = solve_host(np.asarray(p3)[v], np.asarray(p2)[v], np.asarray(k), cfg)
+        R, t, n, reason = solve_host(np.asarray(p3)[v], np.asarray(p2)[v], np.asarray(k), cfg,
+                                     float(ppc))
         return (R.astype(np.float32), t.astype(np.float32), np.int32(n), np.int32(reason))
 
     shapes = (jax.ShapeDtypeStruct((3, 3), jnp.float32), jax.ShapeDtypeStruct((3,), jnp.float32),
               jax.ShapeDtypeStruct((), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
-    return jax.pure_callback(callback, shapes, pts3d, pts2d, valid, K, vmap_method="sequential")
+    return jax.pure_callback(callback, shapes, pts3d, pts2d, valid, K,
+                             jnp.asarray(px_per_cell, jnp.float32), vmap_method="sequential")
+
+
+def px_per_cell(crop):
+    """Image pixels per output-map cell of a crop affine (2, 3) full image -> output map.
+
+    The geometric mean of the two axes' scales (they differ for a non-square resize crop).
+    """
+    a = crop[..., :2, :2]
+    return 1.0 / jnp.sqrt(jnp.abs(a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]))
 
 
 def correspondences(mask_logits, code_logits, crop, table, bits: int, radix: int):
@@ -139,8 +205,8 @@ def correspondences(mask_logits, code_logits, crop, table, bits: int, radix: int
       pts3d (s*s, 3), pts2d (s*s, 2) full-image px, valid (s*s,) bool (= predicted mask).
     """
     s_h, s_w = mask_logits.shape
-    ids = codes_lib.logits_to_codes(code_logits, radix)
-    pts3d = jnp.asarray(table)[ids.reshape(-1).astype(jnp.int32)]
+    ids = codes_lib.logits_to_codes(code_logits, radix).reshape(-1).astype(jnp.int32)
+    pts3d = jnp.asarray(table)[ids]
     v, u = jnp.meshgrid(jnp.arange(s_h, dtype=jnp.float32), jnp.arange(s_w, dtype=jnp.float32),
                         indexing="ij")
     A = jnp.concatenate([crop.astype(jnp.float32), jnp.array([[0.0, 0.0, 1.0]])], axis=0)

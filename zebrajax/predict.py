@@ -143,7 +143,7 @@ class Predictor:
 
                 def one(m, c, a):
                     p3, p2, v = pnp.correspondences(m, c, a, table, bits, radix)
-                    R, t, n, reason = pnp.solve_pnp(p3, p2, v, K, solver)
+                    R, t, n, reason = pnp.solve_pnp(p3, p2, v, K, solver, pnp.px_per_cell(a))
                     return R, t, n, reason, jnp.sum(v)
 
                 return jax.vmap(one)(mask, codes, crops)
@@ -152,14 +152,16 @@ class Predictor:
         return self._post[key]
 
     def predict(self, image: np.ndarray, K: np.ndarray, boxes, scores=None,
-                solver: str | pnp.SolverConfig = "ransac_epnp", ignore_bits: int = 0,
+                solver: str | pnp.SolverConfig | None = None, ignore_bits: int = 0,
                 timings: dict | None = None) -> list[Pose]:
         """Poses for the boxes of one image.
 
         Args:
           image: (H, W, 3) uint8 RGB (or (H, W) gray).  K: (3, 3) the image's intrinsics.
           boxes: (N, 4) [x, y, w, h] px (BOP convention).  scores: (N,) detection scores.
-          solver: a name of :data:`zebrajax.pnp.SOLVERS` or a :class:`zebrajax.pnp.SolverConfig`.
+          solver: a :class:`zebrajax.pnp.SolverConfig`; or None for the ``pnp`` section of the
+            training config (the paper's RANSAC/EPnP, 2 px, where it has none); or a name of
+            :data:`zebrajax.pnp.SOLVERS`, with that section's threshold and refinement.
           ignore_bits: use only the first ``bits - ignore_bits`` bits (the paper's Fig. 4b).
           timings: if a dict, filled with the seconds of "crop_network_s" and
             "postprocess_pnp_s" and the raw "outputs" (mask logits, code logits, affines) of the
@@ -173,7 +175,7 @@ class Predictor:
             raise ValueError(f"ignore_bits must be in [0, {self.bits}), got {ignore_bits}")
         if self.radix != 2 and ignore_bits % (self.radix.bit_length() - 1):
             raise ValueError(f"ignore_bits must drop whole radix-{self.radix} digits")
-        cfg = solver if isinstance(solver, pnp.SolverConfig) else pnp.SolverConfig(name=solver)
+        cfg = solver if isinstance(solver, pnp.SolverConfig) else pnp.from_config(self.config, solver)
         t0 = time.perf_counter()
         rois, affines = self.crops(image, boxes)
         nb = _bucket(n)

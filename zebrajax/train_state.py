@@ -45,7 +45,9 @@ def make_optimizer(cfg) -> optax.GradientTransformation:
 
 def net_config(cfg) -> model.NetConfig:
     return model.NetConfig(bits=cfg.net.bits, radix=cfg.net.radix, base_width=cfg.net.base_width,
-                           blocks=tuple(cfg.net.blocks))
+                           blocks=tuple(cfg.net.blocks),
+                           decoder_width=int(cfg.net.get("decoder_width", 0)),
+                           aspp_rates=tuple(cfg.net.get("aspp_rates", (6, 12, 18))))
 
 
 def loss_config(cfg) -> losses.LossConfig:

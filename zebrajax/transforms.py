@@ -502,8 +502,14 @@ class TrainTransform(grain.transforms.RandomMap):
 
     def __init__(self, input_size: int = 256, method: str = "crop_square_resize",
                  padding: float = 1.5, augment_color: bool = True, zoom_in: bool = True,
-                 color_p: float = 0.8):
+                 color_p: float = 0.8, zoom_scale: tuple[float, float] = (0.75, 1.25),
+                 zoom_shift: float = 0.25):
         _check_options(input_size, method)
+        if not (0 < zoom_scale[0] <= zoom_scale[1]) or not zoom_shift >= 0:
+            raise ValueError(f"zoom_scale must be 0 < lo <= hi and zoom_shift >= 0, got "
+                             f"{zoom_scale}, {zoom_shift}")
+        self.zoom_scale = (float(zoom_scale[0]), float(zoom_scale[1]))
+        self.zoom_shift = float(zoom_shift)
         self.input_size = int(input_size)
         self.method = method
         self.padding = float(padding)
@@ -524,7 +530,8 @@ class TrainTransform(grain.transforms.RandomMap):
             img = color_augment(img, rng, self.color_p)
         element["image"] = img
         if self.zoom_in:
-            box = zoom_in_box(element["bbox_visib"], rng, padding=self.padding)
+            box = zoom_in_box(element["bbox_visib"], rng, self.zoom_scale, self.zoom_shift,
+                              padding=self.padding)
         else:
             box = pad_box(element["bbox_visib"], self.padding)
         return crop_sample(element, box, self.input_size, self.method)
@@ -532,7 +539,8 @@ class TrainTransform(grain.transforms.RandomMap):
     def __repr__(self) -> str:
         return (f"TrainTransform(input_size={self.input_size}, method={self.method!r}, "
                 f"padding={self.padding}, augment_color={self.augment_color}, "
-                f"zoom_in={self.zoom_in})")
+                f"zoom_in={self.zoom_in}, zoom_scale={self.zoom_scale}, "
+                f"zoom_shift={self.zoom_shift})")
 
 
 class EvalTransform(grain.transforms.Map):
