@@ -162,8 +162,8 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
                     max_images: int | None = None) -> dict:
     """Evaluate one object on ``cfg.test_split``; returns its result dict.
 
-    ``solver``: a :class:`zebrajax.pnp.SolverConfig`, a solver name (with the threshold and
-    iterations of ``cfg.pnp``), or None for ``cfg.pnp`` as it is.
+    ``solver``: a :class:`zebrajax.pnp.SolverConfig`, a solver name (with the rest of
+    ``cfg.pnp``: threshold, units, iterations, refinement), or None for ``cfg.pnp`` as it is.
     ``use_labels=False`` skips the ground-truth code maps (no per-bit errors or bit pictures);
     ``max_images`` scores only the first images that show the object (validation in training).
     """
