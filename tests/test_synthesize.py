@@ -124,3 +124,19 @@ def test_resume_with_other_settings_is_an_error(tmp_path):
     other = dataclasses.replace(CFG, views="upper")
     with pytest.raises(ValueError, match="other settings"):
         synthesize.synthesize(None, str(tmp_path), 2, seed=3, cfg=other, demo=True, progress=False)
+
+
+def test_backgrounds_never_depend_on_what_is_installed(monkeypatch, tmp_path):
+    import sys
+
+    from zebrajax import synthesize as S
+
+    assert S._natural_images("") == []  # procedural only, whether or not scikit-image is here
+    monkeypatch.setitem(sys.modules, "skimage", None)  # as on a machine without it
+    assert S._natural_images("") == []
+    with pytest.raises(ImportError, match="scikit-image"):
+        S._natural_images("skimage")
+    with pytest.raises(FileNotFoundError, match="not found"):
+        S._natural_images(str(tmp_path / "nope"))
+    with pytest.raises(ValueError, match="no readable images"):
+        S._natural_images(str(tmp_path))

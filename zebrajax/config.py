@@ -64,6 +64,7 @@ def base() -> ml_collections.ConfigDict:
     c.synthetic.min_size = 0.2  # object diameter in the image / min(width, height)
     c.synthetic.max_size = 0.55
     c.synthetic.workers = 1
+    c.synthetic.backgrounds = ""  # "" procedural only; a folder of images; or "skimage"
     c.synthetic.views = "sphere"  # "sphere" (uniform rotations) or "upper" (upright objects)
     # ---- network
     c.net = ml_collections.ConfigDict()

@@ -12,8 +12,9 @@ Writes a complete BOP dataset root: ``OUT/models/`` (a copy of the meshes + mode
 Each image shows several objects of the folder, close together so that they occlude each other,
 with uniformly random rotations (the whole view sphere) at distances where their image size is
 realistic, random lights (intensity, colour, direction), the meshes' vertex colours or textures
-(a random grey-ish tint when a model has neither), a random background (procedural textures; the
-sample images of scikit-image when it is installed; or ``--backgrounds DIR``) and photometric
+(a random grey-ish tint when a model has neither), a random background (procedural textures;
+half of them replaced by crops of ``--backgrounds DIR`` images, or of scikit-image's sample
+photos with ``--backgrounds skimage``) and photometric
 noise.  Image ``i`` depends only on (seed, i), so a run is deterministic and resumable: images
 already in a scene's ``scene_gt.json`` are kept, the JSON files are rewritten atomically every
 ``--flush`` images.  Objects with few visible pixels stay, marked by their ``visib_fract``.
@@ -113,33 +114,39 @@ def procedural_background(rng: np.random.Generator, h: int, w: int) -> np.ndarra
     return (np.clip(img, 0, 1) * 255).astype(np.uint8)
 
 
+SKIMAGE_BACKGROUNDS = "skimage"  # background_dir value: scikit-image's sample photos
+
+
 def _natural_images(background_dir: str) -> list[np.ndarray]:
-    """User images from a folder, else scikit-image's samples when it is installed, else []."""
+    """Natural background images: none for "" (procedural backgrounds only), scikit-image's
+    sample photos for ``"skimage"`` (an error where it is not installed), else every image of
+    the folder ``background_dir``.  Never a silent choice: the same config gives the same data
+    on every machine."""
     import cv2
 
-    out = []
-    if background_dir:
-        if not os.path.isdir(background_dir):
-            raise FileNotFoundError(f"--backgrounds folder not found: {background_dir}")
-        for name in sorted(os.listdir(background_dir)):
-            if name.lower().endswith((".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")):
-                img = cv2.imread(os.path.join(background_dir, name), cv2.IMREAD_COLOR)
-                if img is not None:
-                    out.append(img[:, :, ::-1].copy())
-        if not out:
-            raise ValueError(f"--backgrounds folder has no readable images: {background_dir}")
-        return out
-    try:
-        from skimage import data as skdata
-    except ImportError:
+    if not background_dir:
         return []
-    for name in ("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field"):
+    out = []
+    if background_dir == SKIMAGE_BACKGROUNDS:
         try:
+            from skimage import data as skdata
+        except ImportError:
+            raise ImportError("backgrounds 'skimage' needs scikit-image (pip install "
+                              "scikit-image), or give a folder of images") from None
+        for name in ("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry",
+                     "hubble_deep_field"):
             img = np.asarray(getattr(skdata, name)())
-        except Exception:  # a sample may need a download in some versions: skip it
-            continue
-        if img.ndim == 3 and img.shape[2] >= 3:
             out.append(img[:, :, :3].astype(np.uint8))
+        return out
+    if not os.path.isdir(background_dir):
+        raise FileNotFoundError(f"--backgrounds folder not found: {background_dir}")
+    for name in sorted(os.listdir(background_dir)):
+        if name.lower().endswith((".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")):
+            img = cv2.imread(os.path.join(background_dir, name), cv2.IMREAD_COLOR)
+            if img is not None:
+                out.append(img[:, :, ::-1].copy())
+    if not out:
+        raise ValueError(f"--backgrounds folder has no readable images: {background_dir}")
     return out
 
 
@@ -457,7 +464,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-objects", type=int, default=6)
     p.add_argument("--images-per-scene", type=int, default=1000)
     p.add_argument("--rgb-format", choices=["jpg", "png"], default="jpg")
-    p.add_argument("--backgrounds", default="", help="folder of background images")
+    p.add_argument("--backgrounds", default="",
+                   help="folder of background images, or 'skimage' (its sample photos); "
+                        "default: procedural backgrounds only")
     p.add_argument("--views", choices=["sphere", "upper"], default="sphere",
                    help="uniform rotations, or views from the upper hemisphere (objects upright)")
     p.add_argument("--workers", type=int, default=1)
