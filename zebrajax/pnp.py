@@ -83,13 +83,11 @@ def from_config(cfg, name: str | None = None) -> SolverConfig:
 
     Configs saved before the section existed give the paper's solver (2 px, 150 iterations).
     """
-    p = cfg.get("pnp") if hasattr(cfg, "get") else None
-    p = p.to_dict() if p is not None and hasattr(p, "to_dict") else dict(p or {})
-    return SolverConfig(name=name or p.get("solver", "ransac_epnp"),
-                        threshold=float(p.get("threshold", 2.0)),
-                        threshold_units=p.get("threshold_units", "image"),
-                        iterations=int(p.get("iterations", 150)),
-                        refine=str(p.get("refine", "lm")))
+    p = dict(cfg.get("pnp") or {})
+    kw = {k: p[k] for k in ("threshold", "threshold_units", "iterations", "refine") if k in p}
+    if name or "solver" in p:
+        kw["name"] = name or p["solver"]
+    return SolverConfig(**kw)  # what the section lacks keeps SolverConfig's default
 
 
 FAIL_REASONS = ("", "too few correspondences", "solver found no pose", "solver error",
