@@ -53,16 +53,38 @@ def test_mistyped_overrides_are_errors():
 
 
 def test_network_fields_reach_the_model_and_old_configs_keep_the_paper_defaults():
-    import ml_collections
-
     from zebrajax import model, train_state
 
     c = config.load(str(EXP / "ycbv.py"), ["net.decoder_width=32", "net.aspp_rates=2,4,6"])
     n = train_state.net_config(c)
     assert (n.decoder_width, n.decoder_features, n.aspp_rates) == (32, 32, (2, 4, 6))
     assert train_state.net_config(config.load(str(EXP / "ycbv.py"))) == model.NetConfig(bits=16)
-    # A config saved before these fields existed (restored from a workdir's JSON).
-    old = ml_collections.ConfigDict({"net": {"bits": 8, "radix": 2, "base_width": 16,
-                                             "blocks": (1, 1, 1, 1)}})
-    n = train_state.net_config(old)
-    assert (n.decoder_features, n.aspp_rates) == (64, (6, 12, 18))
+    # A config saved before these fields existed (a workdir's JSON), restored onto base().
+    old = {"net": {"bits": 8, "radix": 2, "base_width": 16, "blocks": [1, 1, 1, 1]}}
+    n = train_state.net_config(config.restore(old))
+    assert (n.blocks, n.decoder_features, n.aspp_rates) == ((1, 1, 1, 1), 64, (6, 12, 18))
+
+
+def test_restore_lays_a_saved_config_over_the_defaults():
+    import json
+
+    c = config.load(str(EXP / "quickstart.py"))
+    saved = json.loads(c.to_json())  # what a checkpoint holds: tuples are lists
+    assert isinstance(saved["zoom_scale"], list)
+    r = config.restore(saved)
+    assert r.to_dict() == c.to_dict() and isinstance(r.zoom_scale, tuple)
+    # Fields missing from an old checkpoint keep base()'s defaults; JSON ints fill float fields.
+    del saved["pnp"], saved["zoom_shift"], saved["net"]["aspp_rates"]
+    saved["padding"] = 1
+    r = config.restore(saved)
+    b = config.base()
+    assert r.pnp.to_dict() == b.pnp.to_dict() and r.zoom_shift == b.zoom_shift == 0.25
+    assert r.net.aspp_rates == (6, 12, 18) and r.padding == 1.0 and r.net.decoder_width == 32
+    with pytest.raises(KeyError, match="net.depth"):
+        config.restore({"net": {"depth": 3}})  # a field this version does not know
+    with pytest.raises(ValueError, match="net.bits"):
+        config.restore({"net": {"bits": "sixteen"}})
+    with pytest.raises(ValueError, match="objects"):
+        config.restore({"objects": 1})
+    with pytest.raises(ValueError, match="split_batch"):
+        config.restore({"split_batch": [8]})  # validated: two train_splits

@@ -159,8 +159,6 @@ def test_sqpnp_refinement_removes_the_depth_bias_of_noisy_3d_points():
 
 
 def test_solver_from_config(enc):
-    import ml_collections
-
     from zebrajax import config
 
     c = config.base()
@@ -170,7 +168,7 @@ def test_solver_from_config(enc):
     got = pnp.from_config(c, "magsac")
     assert (got.name, got.threshold, got.threshold_units, got.iterations, got.refine) == (
         "magsac", 1.5, "output", 300, "sqpnp")
-    old = ml_collections.ConfigDict({"net": {"bits": 8}})  # saved before the pnp section
+    old = config.restore({"net": {"bits": 8}})  # saved before the pnp section
     assert pnp.from_config(old) == pnp.SolverConfig()
     c.pnp.threshold_units = "cm"
     with pytest.raises(ValueError, match="threshold_units"):

@@ -225,6 +225,49 @@ def load(path: str, overrides=(), arg: str | None = None) -> ml_collections.Conf
     return cfg
 
 
+def restore(saved) -> ml_collections.ConfigDict:
+    """A config saved with a checkpoint (its JSON dict) laid over :func:`base`, locked and
+    validated.
+
+    Fields added to zebrajax after the checkpoint was written keep their :func:`base` default
+    (for the network fields: the paper's), so code reading a restored config never needs
+    per-field fallbacks.  JSON lists become tuples where the field is a tuple.  A saved field
+    this version does not know (a newer checkpoint) is an error that names it.
+    """
+    if isinstance(saved, ml_collections.ConfigDict):
+        saved = saved.to_dict()
+    c = base()
+    _overlay(c, dict(saved), "")
+    c.lock()
+    validate(c)
+    return c
+
+
+def _overlay(node: ml_collections.ConfigDict, saved: dict, prefix: str) -> None:
+    for k, v in saved.items():
+        key = prefix + k
+        if k not in node:
+            raise KeyError(f"saved config field {key!r} is unknown to this zebrajax version "
+                           "(was the checkpoint written by a newer one?)")
+        cur = node[k]
+        if isinstance(cur, ml_collections.ConfigDict):
+            if not isinstance(v, dict):
+                raise ValueError(f"saved config field {key!r} must be a section, got {v!r}")
+            _overlay(cur, v, key + ".")
+            continue
+        if isinstance(cur, tuple):
+            if not isinstance(v, (list, tuple)):
+                raise ValueError(f"saved config field {key!r} must be a list, got {v!r}")
+            proto = type(cur[0]) if cur else None
+            v = tuple(float(x) if proto is float and isinstance(x, int) else x for x in v)
+        elif isinstance(cur, float) and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        try:
+            node[k] = v
+        except TypeError as e:
+            raise ValueError(f"saved config field {key!r} = {v!r}: {e}") from None
+
+
 def validate(cfg: ml_collections.ConfigDict) -> None:
     """Cross-field checks with messages that name the field."""
     if len(cfg.train_splits) != len(cfg.split_batch):

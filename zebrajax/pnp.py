@@ -79,15 +79,13 @@ class SolverConfig:
 
 
 def from_config(cfg, name: str | None = None) -> SolverConfig:
-    """The solver of an experiment config's ``pnp`` section; ``name`` replaces its solver.
-
-    Configs saved before the section existed give the paper's solver (2 px, 150 iterations).
-    """
-    p = dict(cfg.get("pnp") or {})
-    kw = {k: p[k] for k in ("threshold", "threshold_units", "iterations", "refine") if k in p}
-    if name or "solver" in p:
-        kw["name"] = name or p["solver"]
-    return SolverConfig(**kw)  # what the section lacks keeps SolverConfig's default
+    """The solver of a config's ``pnp`` section (a ConfigDict or a dict); ``name`` replaces its
+    solver.  Saved configs get the section through :func:`zebrajax.config.restore` (the paper's
+    solver for checkpoints written before it existed)."""
+    p = cfg["pnp"]
+    return SolverConfig(name=name or p["solver"], threshold=float(p["threshold"]),
+                        threshold_units=p["threshold_units"], iterations=int(p["iterations"]),
+                        refine=p["refine"])
 
 
 FAIL_REASONS = ("", "too few correspondences", "solver found no pose", "solver error",

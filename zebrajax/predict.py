@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from zebrajax import config as config_lib
 from zebrajax import encoding as encoding_lib
 from zebrajax import pnp, transforms
 
@@ -67,7 +68,8 @@ class Predictor:
         without one (e.g. converted without ``--codes``): :meth:`raw_outputs` works, while
         :meth:`predict` and :attr:`encoding` raise a ValueError saying what is missing.
       input_size, crop_method, padding, radix: as in training.
-      obj_id: the object.  config: the training config as a dict (may be empty).
+      obj_id: the object.  config: the training config as a dict; fields it lacks (all, for
+        None) take :func:`zebrajax.config.base`'s defaults (:func:`zebrajax.config.restore`).
     """
 
     def __init__(self, apply_fn: Callable, encoding: encoding_lib.SurfaceEncoding | None, *,
@@ -81,7 +83,7 @@ class Predictor:
         self.padding = float(padding)
         self.radix = int(radix)
         self.obj_id = int(obj_id)
-        self.config = config or {}
+        self.config = json.loads(config_lib.restore(config or {}).to_json())
         self.variables = variables
         self.net = net
         self.input_bgr = input_bgr
@@ -242,8 +244,6 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
     ADD(-S), kept in ``best/`` when training validated) or "auto" (best if there is one, else
     last).  A path inside ``best/`` means "best".
     """
-    import ml_collections
-
     from zebrajax import checkpoint, train_state
 
     if which not in ("last", "best", "auto"):
@@ -260,7 +260,7 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
     cfg_json = checkpoint.read_config(workdir, subdir)
     if cfg_json is None:
         raise FileNotFoundError(f"{workdir}/{subdir} holds no finished checkpoint")
-    cfg = ml_collections.ConfigDict(cfg_json)
+    cfg = config_lib.restore(cfg_json)
     tx = train_state.make_optimizer(cfg)
     template = train_state.abstract(cfg, tx)
     mngr = checkpoint.manager(workdir, subdir=subdir)
@@ -285,13 +285,11 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
 
 def from_variables(cfg, variables, enc: encoding_lib.SurfaceEncoding, obj_id: int) -> Predictor:
     """A :class:`Predictor` for network ``variables`` ({"params", "batch_stats"}) of the network
-    that ``cfg`` describes (a ConfigDict or its dict), with the object's encoding ``enc``."""
-    import ml_collections
-
+    that ``cfg`` describes (a ConfigDict or its saved dict, laid over the defaults by
+    :func:`zebrajax.config.restore`), with the object's encoding ``enc``."""
     from zebrajax import train_state
 
-    if not isinstance(cfg, ml_collections.ConfigDict):
-        cfg = ml_collections.ConfigDict(cfg)
+    cfg = config_lib.restore(cfg)
     net = train_state.make_net(cfg)
     bgr = bool(cfg.input_bgr)
 

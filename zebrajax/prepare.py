@@ -32,7 +32,7 @@ def synthesize_if_asked(cfg, progress: bool = True) -> None:
     scfg = synthesize.SynthConfig(
         width=s.width, height=s.height, min_objects=s.min_objects, max_objects=s.max_objects,
         views=s.views, min_size=s.min_size, max_size=s.max_size,
-        background_dir=s.get("backgrounds", ""),
+        background_dir=s.backgrounds,
         K=(572.4114 * s.width / 640, 0.0, s.width / 2, 0.0, 573.57043 * s.width / 640,
            s.height / 2, 0.0, 0.0, 1.0))
     models = None if s.demo else s.models

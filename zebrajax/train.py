@@ -89,8 +89,7 @@ def build_data(cfg, obj_id: int):
     transform = transforms.TrainTransform(
         input_size=cfg.input_size, method=cfg.crop_method, padding=cfg.padding,
         augment_color=cfg.augment_color, zoom_in=cfg.zoom_in,
-        zoom_scale=tuple(cfg.get("zoom_scale", (0.75, 1.25))),
-        zoom_shift=float(cfg.get("zoom_shift", 0.25)))
+        zoom_scale=tuple(cfg.zoom_scale), zoom_shift=float(cfg.zoom_shift))
     return data.make_train_dataset(sources, sizes, transform, cfg.seed)
 
 

@@ -27,7 +27,7 @@ def learning_rate(cfg):
     else an optax schedule of the step: linear warm-up over ``optim.warmup_steps`` then cosine
     decay to ``optim.final_lr_fraction`` x the peak at ``num_steps``."""
     o = cfg.optim
-    schedule = o.get("schedule", "constant")  # configs saved before schedules existed
+    schedule = o.schedule
     if schedule == "constant":
         return o.learning_rate
     if schedule == "cosine":
@@ -46,8 +46,8 @@ def make_optimizer(cfg) -> optax.GradientTransformation:
 def net_config(cfg) -> model.NetConfig:
     return model.NetConfig(bits=cfg.net.bits, radix=cfg.net.radix, base_width=cfg.net.base_width,
                            blocks=tuple(cfg.net.blocks),
-                           decoder_width=int(cfg.net.get("decoder_width", 0)),
-                           aspp_rates=tuple(cfg.net.get("aspp_rates", (6, 12, 18))))
+                           decoder_width=int(cfg.net.decoder_width),
+                           aspp_rates=tuple(cfg.net.aspp_rates))
 
 
 def loss_config(cfg) -> losses.LossConfig:
@@ -80,7 +80,7 @@ def create(cfg, rng: jax.Array, tx: optax.GradientTransformation,
     """
     rng_init, rng_loop = jax.random.split(rng)
     variables = model.init_variables(make_net(cfg), rng_init, cfg.input_size)
-    if load_backbone and cfg.get("backbone_weights", ""):
+    if load_backbone and cfg.backbone_weights:
         from zebrajax import backbone
 
         variables = backbone.load_backbone(variables, cfg.backbone_weights, cfg.net)
