@@ -8,7 +8,8 @@ seen from above and close up (35-60 % of the image height), into runs/quickstart
 encodes object 1 (8-bit codes), renders its code maps, and trains a small network (width 16, one
 block per stage, a width-32 decoder, 64x64 crops, Adam 2e-3 with cosine decay) on the CPU.
 Training crops: a narrower dynamic zoom-in than the official one.  Poses: RANSAC/EPnP with a
-2.5-cell threshold and an SQPnP refinement (zebrajax.pnp).
+2-cell threshold and an SQPnP refinement (zebrajax.pnp).  600 held-out test images (~590
+instances) keep the printed recall within about +-2 points.
 """
 
 from zebrajax import config
@@ -20,7 +21,7 @@ def get_config(arg=None):
     c.objects = (1,)
     c.synthetic.demo = True
     c.synthetic.images = 600
-    c.synthetic.test_images = 200  # ~190 instances: +-3.5 points, against +-7 for 40 images
+    c.synthetic.test_images = 600  # ~590 instances: +-2 points (200 images: +-3.5)
     c.synthetic.width = 320
     c.synthetic.height = 240
     c.synthetic.min_objects = 2
@@ -52,8 +53,9 @@ def get_config(arg=None):
     c.num_steps = 2500
     # One output cell covers 3-5 image px here (the paper: 1-2), so the inlier threshold is in
     # cells, and the SQPnP refinement removes the LM fit's depth bias (measured on a validation
-    # split: ADD(-S) 31.6 % -> 54.7 % for the same network; benchmarks/RESULTS.md).
-    c.pnp.threshold = 2.5
+    # split: ADD(-S) 31.6 % -> 54.7 % for the same network; benchmarks/RESULTS.md).  Threshold
+    # 2 cells: the best of 1.5-3 on two validation splits (773 instances) for two networks.
+    c.pnp.threshold = 2.0
     c.pnp.threshold_units = "output"
     c.pnp.refine = "sqpnp"
     return c

@@ -100,6 +100,13 @@ def test_solvers_agree_and_are_deterministic():
         assert metrics.re(R1, R) < 0.1 and metrics.te(t1, t) < 1.5, name
         np.testing.assert_array_equal(R1, R2)
         np.testing.assert_array_equal(t1, t2)
+    # The seed drives USAC's sampling; OpenCV's classic RANSAC has its own fixed generator.
+    uv_noisy = uv + rng.normal(0, 2.0, uv.shape)
+    for name, seed_matters in (("ransac_epnp", False), ("magsac", True)):
+        ts = {tuple(pnp.solve_host(P, uv_noisy, K, pnp.SolverConfig(name=name, seed=s,
+                                                                    threshold=3.0))[1])
+              for s in (0, 1, 7)}
+        assert (len(ts) > 1) == seed_matters, (name, ts)
     R3, t3, n3, r3 = pnp.solve_host(P[:4], uv[:4], K)
     assert r3 == 1 and pnp.FAIL_REASONS[r3] == "too few correspondences"
 

@@ -12,7 +12,7 @@ network it gave up to 0.13 deg rotation error, against 0.01-0.02 deg with the pi
 
 ``solve_pnp`` is a ``jax.pure_callback`` around OpenCV with fixed output shapes, an ``ok`` flag
 and no exception ever raised inside jit.  Solvers (each followed by a refinement on the
-inliers, with fixed seeds so two runs give the same poses):
+inliers; two runs give the same poses):
 
 - ``ransac_epnp``: ``cv2.solvePnPRansac`` with EPnP hypotheses, 2 px, 150 iterations (the paper's
   RANSAC/PnP);
@@ -64,6 +64,9 @@ class SolverConfig:
     # error, the paper's), "sqpnp" (the global minimum of the object-space error, cv2 SQPnP:
     # unbiased in depth when the noise is in the 3D points, see the module doc) or "none".
     refine: str = "lm"
+    # The USAC solvers' (magsac, gc_ransac) random generator state.  OpenCV's classic RANSAC
+    # (ransac_epnp) samples with its own fixed generator whatever the seed (cv2.setRNGSeed
+    # does not reach it): deterministic, but the seed does not change its poses.
     seed: int = 0
 
     def __post_init__(self):
@@ -115,7 +118,6 @@ def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverC
         return R_fail, t_fail, 0, 1
     try:
         if cfg.name == "ransac_epnp":
-            cv2.setRNGSeed(cfg.seed)
             ok, rvec, tvec, inliers = cv2.solvePnPRansac(
                 pts3d, pts2d, K, None, reprojectionError=threshold,
                 iterationsCount=cfg.iterations, confidence=cfg.confidence, flags=cv2.SOLVEPNP_EPNP)
