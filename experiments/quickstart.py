@@ -26,7 +26,7 @@ def get_config(arg=None):
     c.synthetic.height = 240
     c.synthetic.min_objects = 2
     c.synthetic.max_objects = 4
-    c.synthetic.workers = 2  # rendering processes; the images do not depend on it (18 -> 10 s per 200)
+    c.synthetic.workers = 2  # rendering processes; the images do not depend on it
     c.synthetic.views = "upper"  # upright objects seen from above (train and held-out alike)
     # Close-ups: at a fixed crop size the pose error grows with distance (depth is read from
     # the object's image size), and the 32x32 output resolves the codes no better than that.
