@@ -47,6 +47,9 @@ def get_config(arg=None):
     # augmentation only slows learning here (measured: 5 % -> 10 % ADD(-S) without it, together
     # with the masked mean of the code loss).
     c.augment_color = False
+    # The ~560 training samples decoded once (~390 MB) instead of ~70 times each: the loader's
+    # decoding took ~15 % of the 2 cores from the training step.
+    c.loader_cache_mb = 1024
     c.loss.masked_mean = True
     c.optim.learning_rate = 2e-3
     c.optim.schedule = "cosine"

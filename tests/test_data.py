@@ -297,6 +297,38 @@ def test_iterator_with_workers_equals_in_process_and_resumes(sources):
     assert all(_equal(a, b) for a, b in zip([next(fresh) for _ in range(2)], expect[3:]))
 
 
+def test_cached_source_gives_the_same_batches(sources):
+    cached = [data.CachedSource(s, max_mb=64) for s in sources]
+    assert len(cached[0]) == len(sources[0])
+    e, c = sources[0][1], cached[0][1]
+    assert _equal(e, c) and cached[0]._cache  # now held
+    assert _equal(e, cached[0][1 - len(sources[0])])  # a hit, negative index
+    assert not cached[0][1]["image"].flags.writeable  # a transform cannot write into the cache
+    with pytest.raises(ValueError, match="read-only"):
+        cached[0][1]["image"][0, 0] = 0
+    with pytest.raises(IndexError):
+        cached[0][len(sources[0])]
+    # Colour augmentation and zoom-in on, several epochs of each source: batches equal the
+    # uncached ones, in process and through a worker (which starts with an empty cache).
+    tr = T.TrainTransform()
+    ref = data.make_train_dataset(sources, [1, 2], tr, seed=3)
+    ds = data.make_train_dataset(cached, [1, 2], tr, seed=3)
+    n = 3 * max(len(s) for s in sources)
+    assert all(_equal(ref[k], ds[k]) for k in range(n))
+    assert all(len(c._cache) == len(s) for c, s in zip(cached, sources))
+    clone = pickle.loads(pickle.dumps(cached[0]))
+    assert clone._cache == {} and _equal(clone[0], sources[0][0])
+    it = data.make_train_iterator(data.make_train_dataset(cached, [1, 2], tr, seed=3),
+                                  num_workers=1)
+    assert all(_equal(next(it), ref[k]) for k in range(4))
+    # The cap: a sample is ~0.7 MB here; 1 MB holds one, and the rest are decoded each time.
+    small = data.CachedSource(sources[0], max_mb=1.0)
+    assert all(_equal(small[k], sources[0][k]) for k in range(len(sources[0])))
+    assert len(small._cache) == 1 and small._bytes <= small.max_bytes
+    with pytest.raises(ValueError, match="max_mb"):
+        data.CachedSource(sources[0], max_mb=0)
+
+
 # --------------------------------------------------------------------------------------------
 # Evaluation data, and the real LM-O test subset (no labels there).
 # --------------------------------------------------------------------------------------------

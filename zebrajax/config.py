@@ -48,6 +48,9 @@ def base() -> ml_collections.ConfigDict:
     c.augment_color = True  # the reference's colour augmentation (p = 0.8)
     c.input_bgr = False  # True: feed BGR like the official code (only for official weights)
     c.num_workers = 4  # loader worker processes (0 = in the main process)
+    # Decoded training samples kept in memory per worker (MB, 0 = none): decoding is most of a
+    # sample's cost, so small datasets read many times (the quick start) load ~20x faster.
+    c.loader_cache_mb = 0
     c.prepare_labels = True  # encode the models and render missing code maps before training
     # ---- synthetic data (zebrajax.synthesize), made in dataset_root before training when
     # images > 0: training from a CAD model alone.

@@ -229,6 +229,59 @@ class BopSource:
         return out
 
 
+class CachedSource:
+    """A source that keeps the decoded samples of another in memory, up to ``max_mb``.
+
+    Decoding (image, two masks and the code map: PNG/JPEG) is almost all of a sample's cost;
+    the quick start's samples decode in 2.8 ms and transform in 0.14 ms, and each is read ~70
+    times in a run.  Samples are cached as they are first read, until ``max_mb`` is reached;
+    later ones are decoded every time.  Elements are equal to the wrapped source's; their arrays
+    are read-only, so a transform that wrote into its input would fail loudly instead of
+    corrupting the cache.  Each worker process fills its own cache (a pickled source carries
+    none).
+    """
+
+    def __init__(self, source, max_mb: float):
+        if not max_mb > 0:
+            raise ValueError(f"CachedSource needs max_mb > 0, got {max_mb}")
+        self.source = source
+        self.max_bytes = int(max_mb * 2**20)
+        self._cache: dict[int, dict] = {}
+        self._bytes = 0
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __repr__(self) -> str:
+        return f"CachedSource({self.source!r}, max_mb={self.max_bytes / 2**20:g})"
+
+    def __getstate__(self):
+        return {"source": self.source, "max_bytes": self.max_bytes}
+
+    def __setstate__(self, state):
+        self.source, self.max_bytes = state["source"], state["max_bytes"]
+        self._cache, self._bytes = {}, 0
+
+    def __getitem__(self, i) -> dict:
+        n = len(self)
+        i = int(i)
+        if not -n <= i < n:
+            raise IndexError(f"{self!r}: index {i} out of range")
+        i %= n
+        hit = self._cache.get(i)
+        if hit is not None:
+            return dict(hit)
+        element = self.source[i]
+        for v in element.values():
+            if isinstance(v, np.ndarray):
+                v.setflags(write=False)
+        size = sum(v.nbytes for v in element.values() if isinstance(v, np.ndarray))
+        if self._bytes + size <= self.max_bytes:
+            self._cache[i] = element
+            self._bytes += size
+        return dict(element)
+
+
 # --------------------------------------------------------------------------------------------
 # Training: mixed, infinite, deterministic batches.
 # --------------------------------------------------------------------------------------------

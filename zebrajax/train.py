@@ -84,7 +84,10 @@ def build_data(cfg, obj_id: int):
             continue
         index = data.index_split(root, split, obj_id, cfg.min_visib_fract,
                                  codes_dir=prepare.labels_dir(cfg, split))
-        sources.append(data.BopSource(index))
+        source = data.BopSource(index)
+        if cfg.loader_cache_mb > 0:
+            source = data.CachedSource(source, cfg.loader_cache_mb / len(cfg.train_splits))
+        sources.append(source)
         sizes.append(int(n))
     transform = transforms.TrainTransform(
         input_size=cfg.input_size, method=cfg.crop_method, padding=cfg.padding,
