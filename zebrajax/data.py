@@ -150,6 +150,15 @@ def code_map_path(codes_dir: str, scene_id: int, im_id: int, gt_id: int) -> str:
     return os.path.join(codes_dir, f"{scene_id:06d}", f"{im_id:06d}_{gt_id:06d}.png")
 
 
+def _source_index(source, i) -> int:
+    """``i`` as an index in [0, len(source)) (negative ones count from the end), or IndexError."""
+    n = len(source)
+    i = int(i)
+    if not -n <= i < n:
+        raise IndexError(f"{source!r}: index {i} out of range")
+    return i % n
+
+
 class BopSource:
     """Grain random-access source of raw samples over a :class:`SampleIndex`.
 
@@ -195,11 +204,7 @@ class BopSource:
         return img
 
     def __getitem__(self, i) -> dict:
-        n = len(self)
-        i = int(i)
-        if not -n <= i < n:
-            raise IndexError(f"{self!r}: index {i} out of range")
-        i %= n
+        i = _source_index(self, i)
         ix = self.index
         scene_id, im_id, gt_id = int(ix.scene_id[i]), int(ix.im_id[i]), int(ix.gt_id[i])
         sdir = bop.scene_dir(ix.root, ix.split, scene_id)
@@ -263,11 +268,7 @@ class CachedSource:
         self._cache, self._bytes = {}, 0
 
     def __getitem__(self, i) -> dict:
-        n = len(self)
-        i = int(i)
-        if not -n <= i < n:
-            raise IndexError(f"{self!r}: index {i} out of range")
-        i %= n
+        i = _source_index(self, i)
         hit = self._cache.get(i)
         if hit is not None:
             return dict(hit)
