@@ -322,9 +322,7 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     """
     from zebrajax import predict, prepare, render_labels
 
-    if solver is not None and solver not in pnp.SOLVERS:
-        raise ValueError(f"unknown solver {solver!r}; choose one of {pnp.SOLVERS}")
-    solver_cfg = pnp.from_config(cfg, solver)
+    solver_cfg = pnp.from_config(cfg, solver)  # an unknown name is a ValueError there
     split = cfg.test_split
     out_dir = out_dir or os.path.join(workdir, f"eval_{split}" + ("_labels" if codes_from_labels else ""))
     os.makedirs(out_dir, exist_ok=True)
