@@ -15,7 +15,9 @@ import time
 
 import numpy as np
 
-from zebrajax import demo, encoding, meshes
+from zebrajax.surface import demo
+from zebrajax.surface import encoding
+from zebrajax.surface import meshes
 
 LMO_MODELS = pathlib.Path(__file__).resolve().parents[1].parent / "shared/data/lmo-6D_Pose-yufu-wang/lmo/models"
 

@@ -15,25 +15,26 @@ import os
 import platform
 import tempfile
 import time
+from zebrajax.data import pipeline as data
+from zebrajax.data import transforms
+from zebrajax.rendering import labels as labels_lib
+from zebrajax.rendering import synthesis
+from zebrajax.surface import folder
 
 
 def build_dataset(root: str, images: int) -> None:
-    from zebrajax import encode, render_labels, synthesize
 
-    cfg = synthesize.SynthConfig(images_per_scene=20)  # 640x480, LM-O intrinsics
+    cfg = synthesis.SynthConfig.from_defaults(images_per_scene=20, demo=True)  # 640x480
     n_real = max(images // 3, 1)
-    synthesize.synthesize(None, root, n_real, split="train_real", seed=1, cfg=cfg, demo=True,
-                          progress=False)
-    synthesize.synthesize(None, root, images - n_real, split="train_pbr", seed=2, cfg=cfg,
-                          demo=True, progress=False)
-    encode.encode_folder(encode.find_models(os.path.join(root, "models")),
+    synthesis.synthesize(cfg, root, n_real, split="train_real", seed=1, progress=False)
+    synthesis.synthesize(cfg, root, images - n_real, split="train_pbr", seed=2, progress=False)
+    folder.encode_folder(folder.find_models(os.path.join(root, "models")),
                          os.path.join(root, "zebrajax_codes"), bits=16, progress=False)
     for split in ("train_real", "train_pbr"):
-        render_labels.run(root, split, progress=False)
+        labels_lib.run(root, split, progress=False)
 
 
 def measure(ds, workers: int, batches: int, batch_size: int, prefetch: int) -> dict:
-    from zebrajax import data
 
     t0 = time.perf_counter()
     it = data.make_train_iterator(ds, num_workers=workers, prefetch=prefetch)
@@ -57,7 +58,6 @@ def main():
     p.add_argument("--root", default=None, help="reuse / keep a dataset folder")
     args = p.parse_args()
 
-    from zebrajax import data, transforms
 
     with tempfile.TemporaryDirectory() as tmp:
         root = args.root or tmp
@@ -68,7 +68,7 @@ def main():
         sources = [data.BopSource(data.index_split(root, split, 1, 0.2))
                    for split in ("train_real", "train_pbr")]
         sizes = [8, 24]
-        ds = data.make_train_dataset(sources, sizes, transforms.TrainTransform(), seed=0)
+        ds = data.make_train_dataset(sources, sizes, transforms.TrainTransform.from_defaults(), seed=0)
         rows = [(w, measure(ds, w, args.batches, sum(sizes), args.prefetch)) for w in args.workers]
 
     print(f"Dataset: {args.images} synthetic 640x480 images of the demo objects "

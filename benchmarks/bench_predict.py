@@ -22,7 +22,16 @@ import jax.numpy as jnp
 import numpy as np
 import trimesh
 
-from zebrajax import config, demo, encoding, metrics, pnp, predict, render, train, train_state, transforms
+from zebrajax import config
+from zebrajax import predict
+from zebrajax.data import crops
+from zebrajax.evaluation import metrics
+from zebrajax.model import network as model
+from zebrajax.pose import pnp
+from zebrajax.rendering import renderer
+from zebrajax.surface import demo
+from zebrajax.surface import encoding
+from zebrajax.training import state as train_state
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 EXP = os.path.join(os.path.dirname(__file__), "..", "experiments")
@@ -45,13 +54,13 @@ def main():
     rng = np.random.default_rng(0)
     R = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
     t = np.array([10.0, -20.0, 650.0])
-    with render.Renderer(640, 480) as r:
+    with renderer.Renderer(640, 480) as r:
         r.add_code_model("o", enc.vertices, enc.faces, enc.face_codes)
         code_map, _ = r.render_codes("o", R, t, K)
     ys, xs = np.nonzero(code_map >= 0)
-    box = transforms.pad_box([xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()], 1.5)
-    A = transforms.crop_affine(box, 128, "crop_square_resize")
-    c = transforms.warp_labels(code_map, A, 128, fill=-1)
+    box = crops.pad_box([xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()], 1.5)
+    A = crops.crop_affine(box, 128, "crop_square_resize")
+    c = crops.warp_labels(code_map, A, 128, fill=-1)
     flip = rng.random((128, 128, 16)) < np.minimum(0.3, 0.01 * 1.25 ** np.arange(16))
     bits = ((np.maximum(c, 0)[..., None] >> np.arange(15, -1, -1)) & 1) ^ flip
     logits = np.where(bits, 10.0, -10.0).astype(np.float32)
@@ -67,7 +76,7 @@ def main():
     print("|---|---|---|---|---|---|---|")
     runs = [(name, "lm") for name in pnp.SOLVERS] + [("ransac_epnp", "sqpnp")]
     for name, refine in runs:
-        cfg = pnp.SolverConfig(name=name, iterations=150 if name == "ransac_epnp" else 400,
+        cfg = pnp.SolverConfig.from_defaults(solver=name, iterations=150 if name == "ransac_epnp" else 400,
                                refine=refine)
         (Rr, tr, n, reason), t_host = _med(lambda: pnp.solve_host(P3, P2, K, cfg), args.repeats)
         f = jax.jit(lambda a, b, c_: pnp.solve_pnp(a, b, c_, jnp.asarray(K, jnp.float32), cfg))
@@ -77,17 +86,17 @@ def main():
               f"{metrics.te(tr, t):.2f} |")
 
     cfg = config.load(os.path.join(EXP, "ycbv.py"))
-    net = train_state.make_net(cfg)
+    net = model.make_net(cfg)
     tx = train_state.make_optimizer(cfg)
     state = jax.jit(partial(train_state.create, cfg, tx=tx))(jax.random.key(0))
     variables = {"params": state.params, "batch_stats": state.batch_stats}
-    fwd = jax.jit(lambda x: net.apply(variables, train.normalize_images(x), train=False))
+    fwd = jax.jit(lambda x: net.apply(variables, model.normalize_images(x), train=False))
 
     def apply_fn(images, crops):
         out = fwd(images)
         return out["mask"], out["codes"]
 
-    pred = predict.Predictor(apply_fn, enc, input_size=256, crop_method=cfg.crop_method)
+    pred = predict.Predictor(apply_fn, enc, cfg)
     image = np.zeros((480, 640, 3), np.uint8)
     bx = [xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()]
     print()

@@ -17,7 +17,8 @@ import time
 import numpy as np
 import trimesh
 
-from zebrajax import render
+from zebrajax.rendering import renderer
+from zebrajax.rendering import synthesis
 
 
 def main():
@@ -32,7 +33,7 @@ def main():
     rng = np.random.default_rng(0)
     codes = rng.integers(0, 2**16, len(f))
     K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
-    r = render.Renderer(640, 480, backend=args.backend)
+    r = renderer.Renderer(640, 480, backend=args.backend)
     r.add_code_model("obj", v, f, codes)
     r.add_mask_model("mask", v, f)
     poses = []
@@ -52,12 +53,11 @@ def main():
     r.close()
     import tempfile
 
-    from zebrajax import synthesize
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        synthesize.synthesize(None, tmp, args.synth_images, demo=True, progress=False,
-                              backend=args.backend)
+        synthesis.synthesize(synthesis.SynthConfig.from_defaults(demo=True), tmp,
+                             args.synth_images, progress=False, backend=args.backend)
         dt = (time.perf_counter() - t0) / args.synth_images
     rows.append((f"synthetic image, demo objects, all files ({args.synth_images} images, incl. setup)", dt))
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, "

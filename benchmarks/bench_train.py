@@ -21,7 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from zebrajax import config, train, train_state
+from zebrajax import config
+from zebrajax.model import losses
+from zebrajax.model import network as model
+from zebrajax.training import state as train_state
+from zebrajax.training import step as step_lib
 
 EXP = pathlib.Path(__file__).resolve().parents[1] / "experiments"
 
@@ -35,8 +39,8 @@ def main():
     args = p.parse_args()
     cfg = config.load(str(EXP / f"{args.config}.py"), overrides=args.set)
     tx = train_state.make_optimizer(cfg)
-    net = train_state.make_net(cfg)
-    loss_cfg = train_state.loss_config(cfg)
+    net = model.make_net(cfg)
+    loss_cfg = losses.LossConfig.from_config(cfg)
     state0 = jax.jit(partial(train_state.create, cfg, tx=tx))(jax.random.key(0))
     S, s = cfg.input_size, cfg.input_size // 2
     dev = jax.devices()[0]
@@ -53,7 +57,7 @@ def main():
             "full_mask": jnp.asarray(rng.random((B, s, s)) < 0.4, jnp.float32),
             "codes": jnp.asarray(rng.integers(-1, 2**cfg.net.bits, (B, s, s)), jnp.int32),
         }
-        step = jax.jit(partial(train.train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=False))
+        step = jax.jit(partial(step_lib.train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=False))
         t0 = time.perf_counter()
         compiled = step.lower(state0, batch).compile()
         t_compile = time.perf_counter() - t0
@@ -68,7 +72,7 @@ def main():
         t_step = statistics.median(times)
         fwd = jax.jit(lambda v, x: net.apply(v, x))
         v = {"params": state.params, "batch_stats": state.batch_stats}
-        x = train.normalize_images(batch["image"])
+        x = model.normalize_images(batch["image"])
         jax.block_until_ready(fwd(v, x))
         t0 = time.perf_counter()
         for _ in range(args.steps):

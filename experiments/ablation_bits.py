@@ -7,31 +7,21 @@ only the first j bits (inference-time truncation via the prefix tables, no retra
     python -m zebrajax.sweep experiments/ablation_bits.py --config-arg cpu      # CPU-sized
 
 Each code length has its own encodings and code maps (``codes_dir``, ``labels_suffix``), made
-before training by zebrajax.prepare.
+before training by zebrajax.data.prepare.
 """
 
 import os
 
 from zebrajax import config
 
+presets = config.import_file(os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets.py"))
+
 PAPER_BITS = (8, 12, 16)
 CPU_BITS = (6, 8)
 
 
 def get_config(arg=None):
-    here = os.path.dirname(os.path.abspath(__file__))
-    if arg == "cpu":
-        c = config.load_module(os.path.join(here, "quickstart.py")).get_config()
-        c.name = "ablation_bits_cpu"
-        c.num_steps = 300
-        c.checkpoint_every = 100
-        c.val_every = 0
-    elif arg in (None, "paper"):
-        c = config.load_module(os.path.join(here, "lmo.py")).get_config()
-        c.name = "ablation_bits"
-    else:
-        raise ValueError(f"experiments/ablation_bits.py: arg must be 'paper' or 'cpu', got {arg!r}")
-    return c
+    return presets.ablation("ablation_bits", arg)
 
 
 def sweep(arg=None):

@@ -15,24 +15,14 @@ import os
 
 from zebrajax import config
 
+presets = config.import_file(os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets.py"))
+
 SWEEP_EVAL = {"solvers": ("ransac_epnp", "gc_ransac")}
 
 
 def get_config(arg=None):
-    if arg == "cpu":
-        here = os.path.dirname(os.path.abspath(__file__))
-        c = config.load_module(os.path.join(here, "quickstart.py")).get_config()
-        c.name = "ablation_radix_cpu"
-        c.num_steps = 300
-        c.checkpoint_every = 100
-        c.val_every = 0
-    elif arg in (None, "paper"):
-        here = os.path.dirname(os.path.abspath(__file__))
-        c = config.load_module(os.path.join(here, "lmo.py")).get_config()
-        c.name = "ablation_radix"
-    else:
-        raise ValueError(f"experiments/ablation_radix.py: arg must be 'paper' or 'cpu', got {arg!r}")
-    c.loss.hist_weighting = False  # the radix study uses w = 1 (§7.4 of the reference)
+    c = presets.ablation("ablation_radix", arg)
+    c.loss.hist_weighting = False  # the radix study weights every digit alike (w = 1)
     return c
 
 

@@ -10,11 +10,16 @@ objects in BOP layout (as the paper). ``arg="bop"``: pbr only, square crops
 (``config_BOP/lmo``).
 """
 
-from zebrajax import bop, config
+import os
+
+from zebrajax import config
+from zebrajax.formats import bop
+
+presets = config.import_file(os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets.py"))
 
 
 def get_config(arg=None):
-    c = config.paper("lmo", bop.DATASETS["lmo"].obj_ids)
+    c = presets.paper("lmo", bop.DATASETS["lmo"].obj_ids)
     c.split_batch = (8, 24)  # second_dataset_ratio 0.75
     if arg == "bop":
         c.train_splits = ("train_pbr",)

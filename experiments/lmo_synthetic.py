@@ -17,18 +17,16 @@ import os
 
 from zebrajax import config
 
+presets = config.import_file(os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets.py"))
+
 
 def get_config(arg=None):
-    c = config.cpu_synthetic("lmo_synthetic", "runs/lmo_synthetic_data")
+    c = presets.cpu_synthetic("lmo_synthetic", "runs/lmo_synthetic_data")
     c.dataset = "lmo"
     c.objects = (8,)
     c.synthetic.models = os.path.join(os.environ.get("ZEBRAJAX_BOP_ROOT", "bop"), "lmo", "models")
     c.synthetic.images = 800
     c.synthetic.test_images = 60
-    c.synthetic.width = 640
-    c.synthetic.height = 480
-    c.synthetic.min_objects = 3
-    c.synthetic.max_objects = 6
     c.input_size = 96
     c.net.bits = 10
     c.num_steps = 1500

@@ -3,20 +3,24 @@
     python -m zebrajax.train experiments/quickstart.py
     python -m zebrajax.evaluate experiments/quickstart.py --workdir runs/quickstart
 
-Synthesizes training and held-out scenes of the (textured) demo objects (zebrajax.demo), upright,
+Synthesizes training and held-out scenes of the (textured) demo objects (zebrajax.surface.demo), upright,
 seen from above and close up (35-60 % of the image height), into runs/quickstart_data_v5,
 encodes object 1 (8-bit codes), renders its code maps, and trains a small network (width 16, one
 block per stage, a width-32 decoder, 64x64 crops, Adam 2e-3 with cosine decay) on the CPU.
 Training crops: a narrower dynamic zoom-in than the official one.  Poses: RANSAC/EPnP with a
-2-cell threshold and an SQPnP refinement (zebrajax.pnp).  600 held-out test images (~590
+2-cell threshold and an SQPnP refinement (zebrajax.pose.pnp).  600 held-out test images (~590
 instances) keep the printed recall within about +-2 points.
 """
 
+import os
+
 from zebrajax import config
+
+presets = config.import_file(os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets.py"))
 
 
 def get_config(arg=None):
-    c = config.cpu_synthetic("quickstart", "runs/quickstart_data_v5")
+    c = presets.cpu_synthetic("quickstart", "runs/quickstart_data_v5")
     c.dataset = "demo"
     c.objects = (1,)
     c.synthetic.demo = True

@@ -9,7 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from zebrajax import backbone, config, model, train_state
+from zebrajax import config
+from zebrajax.model import backbone
+from zebrajax.model import network as model
+from zebrajax.training import state as train_state
 
 TORCH_REASON = "PyTorch is not installed (pip install 'zebrajax[torch]'); skipping"
 SIZE = 32  # input size: the backbone tests need full widths, not a large input
@@ -75,7 +78,7 @@ def npz_weights(tmp_path_factory):
     return str(path), sd
 
 
-def _template(net_cfg=model.NetConfig(blocks=(3, 4, 1, 1)), seed=0):
+def _template(net_cfg=model.NetConfig.from_defaults(blocks=(3, 4, 1, 1)), seed=0):
     """Random NumPy variables of the network (no init to compile)."""
     rng = np.random.default_rng(seed)
     shapes = jax.eval_shape(lambda r: model.init_variables(model.ZebraPoseNet(net_cfg), r, SIZE),
@@ -86,7 +89,7 @@ def _template(net_cfg=model.NetConfig(blocks=(3, 4, 1, 1)), seed=0):
 def test_stem_layer1_layer2_are_replaced_and_nothing_else(npz_weights):
     path, sd = npz_weights
     before = _template()
-    after = backbone.load_backbone(before, path, model.NetConfig(blocks=(3, 4, 1, 1)))
+    after = backbone.load_backbone(before, path, model.NetConfig.from_defaults(blocks=(3, 4, 1, 1)))
     n_replaced = 0
     for (p, a), (_, b) in zip(jax.tree.leaves_with_path(after), jax.tree.leaves_with_path(before)):
         if p[1].key.startswith(("stem_", "layer1_", "layer2_")):
@@ -131,11 +134,11 @@ def test_restoring_needs_no_weight_file(tmp_path):
 def test_errors(tmp_path, npz_weights):
     path, sd = npz_weights
     with pytest.raises(ValueError, match="net.base_width = 64"):
-        backbone.load_backbone({}, path, model.NetConfig(base_width=16))
+        backbone.load_backbone({}, path, model.NetConfig.from_defaults(base_width=16))
     with pytest.raises(ValueError, match=r"start with \(3, 4\)"):
-        backbone.load_backbone({}, path, model.NetConfig(blocks=(2, 4, 1, 1)))
+        backbone.load_backbone({}, path, model.NetConfig.from_defaults(blocks=(2, 4, 1, 1)))
     variables = jax.eval_shape(lambda r: model.init_variables(
-        model.ZebraPoseNet(model.NetConfig(blocks=(3, 4, 1, 1))), r, SIZE), jax.random.key(0))
+        model.ZebraPoseNet(model.NetConfig.from_defaults(blocks=(3, 4, 1, 1))), r, SIZE), jax.random.key(0))
     broken = {k: v for k, v in sd.items() if k != "layer2.3.conv2.weight"}
     broken["layer1.0.bn1.running_var"] = np.ones(32, np.float32)
     with pytest.raises(ValueError) as e:
@@ -158,7 +161,7 @@ def test_features_match_pytorch(tmp_path):
     tv = torch_twin.randomize(torch_twin.TorchvisionResNet34(), seed=1)
     path = tmp_path / "resnet34-random.pth"
     torch.save(tv.state_dict(), path)
-    net_cfg = model.NetConfig(blocks=(3, 4, 1, 1))
+    net_cfg = model.NetConfig.from_defaults(blocks=(3, 4, 1, 1))
     variables = backbone.load_backbone(_template(net_cfg), path, net_cfg)
     x = np.random.default_rng(0).standard_normal((2, 3, SIZE, SIZE)).astype(np.float32)
     with torch.no_grad():

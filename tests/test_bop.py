@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from zebrajax import bop
+from zebrajax.formats import bop
 
 
 def test_real_lmo_models_info(lmo_root):

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zebrajax import codes
+from zebrajax.surface import codes
 
 
 def _digits_by_string(code: int, bits: int, radix: int) -> list[int]:

@@ -5,6 +5,8 @@ import pathlib
 import pytest
 
 from zebrajax import config
+from zebrajax.training import loop
+from zebrajax.model import network as model
 
 EXP = pathlib.Path(__file__).resolve().parents[1] / "experiments"
 
@@ -43,8 +45,12 @@ def test_mistyped_overrides_are_errors():
         config.load(str(EXP / "ycbv.py"), ["num_steps=ten"])
     with pytest.raises(ValueError, match="key=value"):
         config.load(str(EXP / "ycbv.py"), ["num_steps"])
-    with pytest.raises(ValueError, match="hist_weighting needs net.radix = 2"):
-        config.load(str(EXP / "ycbv.py"), ["net.radix=4"])
+    with pytest.raises(ValueError, match="histogram weighting exists only for binary codes"):
+        loop.check_sections(config.load(str(EXP / "ycbv.py"), ["net.radix=4"]))
+    with pytest.raises(ValueError, match="unknown crop method 'crop'"):
+        loop.check_sections(config.load(str(EXP / "ycbv.py"), ["crop_method=crop"]))
+    with pytest.raises(ValueError, match="synthetic.views"):
+        loop.check_sections(config.load(str(EXP / "ycbv.py"), ["synthetic.views=below"]))
     with pytest.raises(FileNotFoundError, match="nope.py"):
         config.load("nope.py")
     c = config.load(str(EXP / "ycbv.py"))
@@ -53,15 +59,14 @@ def test_mistyped_overrides_are_errors():
 
 
 def test_network_fields_reach_the_model_and_old_configs_keep_the_paper_defaults():
-    from zebrajax import model, train_state
 
     c = config.load(str(EXP / "ycbv.py"), ["net.decoder_width=32", "net.aspp_rates=2,4,6"])
-    n = train_state.net_config(c)
+    n = model.NetConfig.from_config(c)
     assert (n.decoder_width, n.decoder_features, n.aspp_rates) == (32, 32, (2, 4, 6))
-    assert train_state.net_config(config.load(str(EXP / "ycbv.py"))) == model.NetConfig(bits=16)
+    assert model.NetConfig.from_config(config.load(str(EXP / "ycbv.py"))) == model.NetConfig.from_defaults(bits=16)
     # A config saved before these fields existed (a workdir's JSON), restored onto base().
     old = {"net": {"bits": 8, "radix": 2, "base_width": 16, "blocks": [1, 1, 1, 1]}}
-    n = train_state.net_config(config.restore(old))
+    n = model.NetConfig.from_config(config.restore(old))
     assert (n.blocks, n.decoder_features, n.aspp_rates) == ((1, 1, 1, 1), 64, (6, 12, 18))
 
 

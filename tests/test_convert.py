@@ -17,13 +17,20 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from zebrajax import convert, encoding, interop, model, predict
+from zebrajax import convert
+from zebrajax import predict
+from zebrajax.model import backbone
+from zebrajax.model import interop
+from zebrajax.model import network as model
+from zebrajax.model import official
+from zebrajax.surface import encoding
+from zebrajax.surface import official as official_codes
 
 REF = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "reference"
 TORCH_REASON = "PyTorch is not installed (pip install 'zebrajax[torch]'); skipping the PyTorch twin"
 MEAN = np.array([0.485, 0.456, 0.406], np.float32)  # ImageNet RGB statistics
 STD = np.array([0.229, 0.224, 0.225], np.float32)
-SMALL = model.NetConfig(bits=4, base_width=8, blocks=(1, 1, 1, 1))  # tiny, for CPU-fast paths
+SMALL = model.NetConfig.from_defaults(bits=4, base_width=8, blocks=(1, 1, 1, 1))  # tiny, for CPU-fast paths
 K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
 
 
@@ -76,7 +83,7 @@ def small_net():
             return (0.5 + rng.random(s.shape)).astype(np.float32)
         return (0.2 * rng.standard_normal(s.shape)).astype(np.float32)  # biases, means
 
-    template = convert.template_variables(SMALL, 64)  # shapes only: no init to compile
+    template = official.template_variables(SMALL, 64)  # shapes only: no init to compile
     return model.ZebraPoseNet(SMALL), jax.tree.map_with_path(fill, template)
 
 
@@ -96,9 +103,9 @@ def _tree_equal(a, b) -> bool:
 def test_network_is_read_from_the_official_listing(tsv, radix):
     ref = _reference(tsv)
     shapes = {k: jax.ShapeDtypeStruct(s, np.float32) for k, s in ref.items()}
-    cfg = convert.infer_net_config(shapes, tsv)
+    cfg = official.infer_net_config(shapes, tsv)
     assert (cfg.bits, cfg.radix, cfg.base_width, cfg.blocks) == (16, radix, 64, (3, 4, 6, 3))
-    expected = convert.expected_shapes(convert.template_variables(cfg))
+    expected = official.expected_shapes(official.template_variables(cfg))
     canonical = {k: s for k, s in ref.items()
                  if interop.canonical(k) == k and not k.endswith("num_batches_tracked")}
     assert expected == canonical
@@ -170,7 +177,7 @@ def test_official_code_table(tmp_path, small_net):
                                     " ".join(f"{v:.6f}" for v in pts[i])) for i in range(16)]
     txt = tmp_path / "Class_CorresPoint000001.txt"
     txt.write_text("\n".join(lines) + "\n")
-    enc = convert.read_official_codes(txt)
+    enc = official_codes.read_official_codes(txt)
     assert enc.bits == 4 and not any(np.isnan(c).any() for c in enc.centers)
     leaves = np.round(pts, 6)
     np.testing.assert_allclose(enc.table(1)[0], np.nanmean(leaves[:8], axis=0), rtol=1e-5)
@@ -189,7 +196,7 @@ def test_official_code_table(tmp_path, small_net):
     bad = tmp_path / "bad.txt"
     bad.write_text("16 4 2\n0 1 2 3\n")
     with pytest.raises(ValueError, match="bad.txt"):
-        convert.read_official_codes(bad)
+        official_codes.read_official_codes(bad)
 
 
 def test_errors_name_the_file_and_the_key(tmp_path, small_net, capsys):
@@ -200,7 +207,7 @@ def test_errors_name_the_file_and_the_key(tmp_path, small_net, capsys):
         src = tmp_path / "broken.npz"
         np.savez(src, **d)
         with pytest.raises(ValueError, match=match) as e:
-            convert.variables_from_state_dict(convert.read_state_dict(src)[0], str(src))
+            official.variables_from_state_dict(backbone.read_state_dict(src)[0], str(src))
         assert "broken.npz" in str(e.value)
 
     fails({k: v for k, v in sd.items() if k != "net.aspp.conv_3x3_2.bias"},
@@ -235,7 +242,7 @@ def test_pth_without_torch_says_how_to_get_it(tmp_path, monkeypatch):
     src.write_bytes(b"not read")
     monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ImportError
     with pytest.raises(ImportError, match=r"model.pth: .*zebrajax\[torch\]"):
-        convert.read_state_dict(src)
+        backbone.read_state_dict(src)
 
 
 # --------------------------------------------------------------------------------------------
@@ -268,8 +275,8 @@ def test_twin_has_exactly_the_official_tensors(twin):
 
 def test_converted_network_matches_pytorch(twin):
     _, sd, x, (mask_t, codes_t) = twin
-    variables, cfg = convert.variables_from_state_dict(sd, "twin")
-    assert cfg == model.NetConfig()
+    variables, cfg = official.variables_from_state_dict(sd, "twin")
+    assert cfg == model.NetConfig.from_defaults()
     out = model.ZebraPoseNet(cfg).apply(variables, jnp.asarray(x.transpose(0, 2, 3, 1)),
                                         train=False)
     e_mask, e_codes = rel_err(out["mask"], mask_t), rel_err(out["codes"], codes_t)

@@ -10,8 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
-from zebrajax import bop, data
-from zebrajax import transforms as T
+from zebrajax.data import crops
+from zebrajax.data import pipeline as data
+from zebrajax.data import transforms
+from zebrajax.formats import bop
 from tests.helpers import synthetic_dataset
 from tests.test_synthesize import CFG
 
@@ -164,31 +166,31 @@ def _bilinear(img, x, y):
 
 def test_zoom_range_is_configurable(dataset):
     raw = data.BopSource(data.index_split(dataset, "train_pbr", 2, 0.3))[0]
-    plain = T.TrainTransform(augment_color=False, zoom_in=False, padding=1.1)
-    fixed = T.TrainTransform(augment_color=False, padding=1.1, zoom_scale=(1.0, 1.0), zoom_shift=0.0)
+    plain = transforms.TrainTransform.from_defaults(augment_color=False, zoom_in=False, padding=1.1)
+    fixed = transforms.TrainTransform.from_defaults(augment_color=False, padding=1.1, zoom_scale=(1.0, 1.0), zoom_shift=0.0)
     a = plain.random_map(raw, np.random.default_rng(0))
     b = fixed.random_map(raw, np.random.default_rng(0))  # a degenerate zoom is the plain crop
     np.testing.assert_array_equal(a["crop"], b["crop"])
     np.testing.assert_array_equal(a["image"], b["image"])
-    narrow = T.TrainTransform(augment_color=False, padding=1.1, zoom_scale=(0.9, 1.15), zoom_shift=0.1)
+    narrow = transforms.TrainTransform.from_defaults(augment_color=False, padding=1.1, zoom_scale=(0.9, 1.15), zoom_shift=0.1)
     x, y, w, h = raw["bbox_visib"]
     for k in range(20):
-        cx, cy, bw, bh = narrow_box = T.zoom_in_box(raw["bbox_visib"], np.random.default_rng(k),
+        cx, cy, bw, bh = narrow_box = crops.zoom_in_box(raw["bbox_visib"], np.random.default_rng(k),
                                                     narrow.zoom_scale, narrow.zoom_shift, 1.1)
         assert 0.9 * 1.1 * w - 1e-9 <= bw <= 1.15 * 1.1 * w + 1e-9, narrow_box
         assert abs(cx - (x + w / 2)) <= 0.1 * w + 1e-9 and abs(cy - (y + h / 2)) <= 0.1 * h + 1e-9
         # random_map draws that very box from the same generator (colour augmentation off).
         s = narrow.random_map(raw, np.random.default_rng(k))
-        want = T.crop_affines(narrow_box, narrow.input_size, narrow.method, (320, 240))[1]
+        want = crops.crop_affines(narrow_box, narrow.input_size, narrow.method, (320, 240))[1]
         np.testing.assert_allclose(s["crop"], want, rtol=1e-6, atol=1e-4)
     with pytest.raises(ValueError, match="zoom_scale"):
-        T.TrainTransform(zoom_scale=(1.2, 1.0))
+        transforms.TrainTransform.from_defaults(zoom_scale=(1.2, 1.0))
 
 
-@pytest.mark.parametrize("method", T.CROP_METHODS)
+@pytest.mark.parametrize("method", crops.CROP_METHODS)
 def test_training_sample_is_consistent_with_the_full_image(dataset, method):
     src = data.BopSource(data.index_split(dataset, "train_pbr", 2, 0.3))
-    tr = T.TrainTransform(method=method, augment_color=False)
+    tr = transforms.TrainTransform.from_defaults(method=method, augment_color=False)
     n_checked = 0
     for k in range(min(len(src), 4)):
         raw = src[k]
@@ -197,20 +199,20 @@ def test_training_sample_is_consistent_with_the_full_image(dataset, method):
         assert (codes[mask] >= 0).mean() > 0.97  # the visible object has codes
         assert not (mask & ~full).any()
         # Map every code pixel back: it lands on a full-image pixel with the same code.
-        back = T.invert_affine(s["crop"].astype(np.float64))
+        back = crops.invert_affine(s["crop"].astype(np.float64))
         i, j = np.nonzero(codes >= 0)
-        xy = T.apply_affine(back, np.stack([j, i], -1).astype(np.float64))
+        xy = crops.apply_affine(back, np.stack([j, i], -1).astype(np.float64))
         xn = np.clip(np.floor(xy[:, 0] + 0.5).astype(int), 0, 319)
         yn = np.clip(np.floor(xy[:, 1] + 0.5).astype(int), 0, 239)
         assert np.mean(raw["code_map"][yn, xn] == codes[i, j]) > 0.99
         i, j = np.nonzero(mask)
-        xy = T.apply_affine(back, np.stack([j, i], -1).astype(np.float64))
+        xy = crops.apply_affine(back, np.stack([j, i], -1).astype(np.float64))
         xn, yn = np.floor(xy[:, 0] + 0.5).astype(int), np.floor(xy[:, 1] + 0.5).astype(int)
         assert np.mean(raw["mask_visib"][yn, xn]) > 0.99
         # The 256 image is the same window: its pixel (u, v) sees 2 (u_out + 0.5) - 0.5.
-        a_in = T.compose_affine(T.scale_affine(2), s["crop"].astype(np.float64))
+        a_in = crops.compose_affine(crops.scale_affine(2), s["crop"].astype(np.float64))
         uv = np.random.default_rng(k).integers(0, 256, (300, 2))
-        xy = T.apply_affine(T.invert_affine(a_in), uv.astype(np.float64))
+        xy = crops.apply_affine(crops.invert_affine(a_in), uv.astype(np.float64))
         want = _bilinear(raw["image"].astype(np.float64), xy[:, 0], xy[:, 1])
         got = s["image"][uv[:, 1], uv[:, 0]].astype(np.float64)
         assert np.abs(got - want).max() <= 2.0
@@ -235,7 +237,7 @@ def _equal(a, b):
 
 
 def test_rows_cover_each_epoch_once(sources):
-    sampler = data.MixedBatchSampler(sources, [2, 3], T.TrainTransform(), seed=4)
+    sampler = data.MixedBatchSampler(sources, [2, 3], transforms.TrainTransform.from_defaults(), seed=4)
     n0, n1 = len(sources[0]), len(sources[1])
     rows = [sampler.rows(k) for k in range(3 * max(n0, n1))]
     assert all([s for s, _ in r] == [0, 0, 1, 1, 1] for r in rows)
@@ -246,16 +248,16 @@ def test_rows_cover_each_epoch_once(sources):
         assert len(epochs) >= 2
         assert all(sorted(ep) == list(range(n)) for ep in epochs)  # every sample once an epoch
         assert epochs[0] != epochs[1] or n < 3  # reshuffled per epoch
-    other = data.MixedBatchSampler(sources, [2, 3], T.TrainTransform(), seed=5)
+    other = data.MixedBatchSampler(sources, [2, 3], transforms.TrainTransform.from_defaults(), seed=5)
     assert [other.rows(k) for k in range(len(rows))] != rows
     with pytest.raises(ValueError, match="one batch size per source"):
-        data.MixedBatchSampler(sources, [2], T.TrainTransform(), seed=0)
+        data.MixedBatchSampler(sources, [2], transforms.TrainTransform.from_defaults(), seed=0)
     with pytest.raises(ValueError, match="seed"):
-        data.MixedBatchSampler(sources, [2, 3], T.TrainTransform(), seed=-1)
+        data.MixedBatchSampler(sources, [2, 3], transforms.TrainTransform.from_defaults(), seed=-1)
 
 
 def test_batches_mix_sources_in_order_and_depend_only_on_seed(sources):
-    tr = T.TrainTransform()
+    tr = transforms.TrainTransform.from_defaults()
     ds = data.make_train_dataset(sources, [2, 3], tr, seed=7)
     assert len(ds) >= 2**40
     b = ds[5]
@@ -273,7 +275,7 @@ def test_batches_mix_sources_in_order_and_depend_only_on_seed(sources):
 
 
 def test_iterator_state_round_trip_in_process(sources):
-    ds = data.make_train_dataset(sources, [1, 2], T.TrainTransform(), seed=3)
+    ds = data.make_train_dataset(sources, [1, 2], transforms.TrainTransform.from_defaults(), seed=3)
     it = data.make_train_iterator(ds, num_workers=0)
     first = [next(it) for _ in range(3)]
     state = json.loads(json.dumps(it.get_state()))
@@ -285,7 +287,7 @@ def test_iterator_state_round_trip_in_process(sources):
 
 
 def test_iterator_with_workers_equals_in_process_and_resumes(sources):
-    ds = data.make_train_dataset(sources, [1, 2], T.TrainTransform(), seed=3)
+    ds = data.make_train_dataset(sources, [1, 2], transforms.TrainTransform.from_defaults(), seed=3)
     expect = [ds[k] for k in range(5)]
     it = data.make_train_iterator(ds, num_workers=2)
     first = [next(it) for _ in range(3)]
@@ -310,7 +312,7 @@ def test_cached_source_gives_the_same_batches(sources):
         cached[0][len(sources[0])]
     # Colour augmentation and zoom-in on, several epochs of each source: batches equal the
     # uncached ones, in process and through a worker (which starts with an empty cache).
-    tr = T.TrainTransform()
+    tr = transforms.TrainTransform.from_defaults()
     ref = data.make_train_dataset(sources, [1, 2], tr, seed=3)
     ds = data.make_train_dataset(cached, [1, 2], tr, seed=3)
     n = 3 * max(len(s) for s in sources)
@@ -335,12 +337,12 @@ def test_cached_source_gives_the_same_batches(sources):
 
 
 def test_eval_dataset_in_index_order(sources):
-    ev = data.make_eval_dataset(sources[0], T.EvalTransform())
+    ev = data.make_eval_dataset(sources[0], transforms.EvalTransform.from_defaults())
     assert len(ev) == len(sources[0])
     for k in range(min(3, len(ev))):
         e = ev[k]
         assert e["index"] == k and e["codes"].shape == (128, 128)
-        np.testing.assert_allclose(e["bbox"], T.pad_box(sources[0].index.bbox_visib[k]), rtol=1e-6)
+        np.testing.assert_allclose(e["bbox"], crops.pad_box(sources[0].index.bbox_visib[k]), rtol=1e-6)
 
 
 def test_real_lmo_test_split(lmo_root):
@@ -352,13 +354,13 @@ def test_real_lmo_test_split(lmo_root):
     with pytest.raises(FileNotFoundError, match="render_labels"):
         data.BopSource(ix)  # no code maps in the shared subset
     src = data.BopSource(ix, with_codes=False, with_masks=False)
-    ev = data.make_eval_dataset(src, T.EvalTransform())
+    ev = data.make_eval_dataset(src, transforms.EvalTransform.from_defaults())
     cam = bop.load_camera(lmo_root / "camera.json")
     for k in range(min(2, len(ev))):
         e = ev[k]
         assert e["image"].shape == (256, 256, 3) and e["obj_id"] == 1
         np.testing.assert_allclose(e["K"], cam["K"], rtol=1e-5)
         # The GT box centre lands in the crop centre, and the crop is not empty.
-        centre = T.apply_affine(e["crop"], e["bbox"][:2])
+        centre = crops.apply_affine(e["crop"], e["bbox"][:2])
         np.testing.assert_allclose(centre, [63.5, 63.5], atol=1e-3)
         assert e["image"].std() > 5

@@ -5,7 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from zebrajax import demo, encode, encoding
+from zebrajax import encode
+from zebrajax.surface import demo
+from zebrajax.surface import encoding
 
 
 def test_demo_objects_are_valid_and_asymmetric():

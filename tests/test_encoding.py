@@ -9,7 +9,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from zebrajax import encoding, meshes
+from zebrajax.surface import encoding
+from zebrajax.surface import meshes
 
 
 def _cloud(n, seed=0):

@@ -7,7 +7,12 @@ import shutil
 import numpy as np
 import pytest
 
-from zebrajax import config, evaluate, predict, train
+from zebrajax import config
+from zebrajax import predict
+from zebrajax import train
+from zebrajax.evaluation import detections
+from zebrajax.evaluation import report
+from zebrajax.surface import codes as codes_lib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -18,7 +23,7 @@ def test_real_lmo_geometry_with_ground_truth_codes(lmo_root, tmp_path):
     data = tmp_path / "lmo"
     shutil.copytree(lmo_root, data)
     cfg = config.load(str(ROOT / "experiments" / "lmo.py"), [f"dataset_root={data}"])
-    res = evaluate.run(cfg, str(tmp_path / "run"), codes_from_labels=True, progress=False)
+    res = report.run(cfg, str(tmp_path / "run"), codes_from_labels=True, progress=False)
     assert res["mean"]["instances"] == 79
     for obj, v in res["objects"].items():
         assert v["add_s_recall"] == 1.0, (obj, v)
@@ -35,8 +40,8 @@ def test_detection_formats(lmo_root):
     det_dir = lmo_root.parent.parent / "lmo-detections"
     if not det_dir.is_dir():
         pytest.skip(f"shared LM-O detections not found at {det_dir}; skipping")
-    bop22 = evaluate.load_detections(str(det_dir / "maskrcnn_pbr_bop22_lmo-test_subset.json"))
-    legacy = evaluate.load_detections(str(det_dir / "faster_rcnn_legacy_lmo-test_subset.json"))
+    bop22 = detections.load_detections(str(det_dir / "maskrcnn_pbr_bop22_lmo-test_subset.json"))
+    legacy = detections.load_detections(str(det_dir / "faster_rcnn_legacy_lmo-test_subset.json"))
     ims = {(2, i) for i in (3, 72, 156, 263, 368, 476, 571, 750, 801, 903)}
     assert set(bop22) == ims and set(legacy) == ims
     # The Mask R-CNN file also detects LM objects that are not in LM-O (bop-format.md §9.1).
@@ -50,11 +55,11 @@ def test_detections_and_errors_name_the_file(tmp_path):
     p = tmp_path / "d.json"
     p.write_text(json.dumps([{"scene_id": 1, "image_id": 2, "category_id": 3, "bbox": [1, 2, 3, 4],
                               "score": 0.5}]))
-    d = evaluate.load_detections(str(p))
+    d = detections.load_detections(str(p))
     assert d[(1, 2)][0][0] == 3 and d[(1, 2)][0][1].tolist() == [1, 2, 3, 4]
     p.write_text(json.dumps([{"scene_id": 1}]))
     with pytest.raises(ValueError, match="d.json: detection 0"):
-        evaluate.load_detections(str(p))
+        detections.load_detections(str(p))
 
 
 def test_network_path_end_to_end(tmp_path):
@@ -69,7 +74,7 @@ def test_network_path_end_to_end(tmp_path):
     rois = np.zeros((2, 32, 32, 3), np.uint8)
     mask, codes = pred.raw_outputs(rois)
     assert mask.shape == (2, 16, 16) and codes.shape == (2, 16, 16, 8)
-    res = evaluate.run(cfg, str(tmp_path / "run"), progress=False)
+    res = report.run(cfg, str(tmp_path / "run"), progress=False)
     v = res["objects"]["1"]
     assert v["instances"] > 0 and 0 <= v["add_s_recall"] <= 1
     assert v["per_bit_error"] is not None and len(v["per_bit_error"]) == 8
@@ -80,7 +85,6 @@ def test_network_path_end_to_end(tmp_path):
 
 
 def test_pred_codes_decodes_bits_and_radix_digits():
-    from zebrajax import codes as codes_lib
 
     rng = np.random.default_rng(0)
     codes = rng.integers(0, 256, size=(5, 7)).astype(np.uint32)

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from zebrajax import losses
+from zebrajax.model import losses
 
 
 def _sigmoid(z):
@@ -76,7 +76,7 @@ def _random_batch(rng, B=2, H=5, W=6, bits=4, radix=2):
 def test_binary_loss_and_histogram_over_steps(weighting, masked_mean, s, c):
     rng = np.random.default_rng(0)
     bits = 4
-    cfg = losses.LossConfig(bits=bits, radix=2, hist_weighting=weighting, sharpness=s, center=c,
+    cfg = losses.LossConfig.from_defaults(bits=bits, radix=2, hist_weighting=weighting, sharpness=s, center=c,
                             masked_mean=masked_mean)
     fn = jax.jit(lambda o, b, h, st: losses.zebrapose_loss(o, b, h, st, cfg))
     hist_j = losses.init_hist(cfg)
@@ -100,7 +100,7 @@ def test_binary_loss_and_histogram_over_steps(weighting, masked_mean, s, c):
 def test_radix_cross_entropy(radix):
     rng = np.random.default_rng(1)
     bits = 8
-    cfg = losses.LossConfig(bits=bits, radix=radix, hist_weighting=False)
+    cfg = losses.LossConfig.from_defaults(bits=bits, radix=radix, hist_weighting=False)
     hist = losses.init_hist(cfg)
     hist_np = np.zeros(cfg.num_digits)
     for step in range(2):
@@ -116,13 +116,13 @@ def test_radix_cross_entropy(radix):
 
 
 def test_weights_closed_form():
-    cfg = losses.LossConfig(bits=4)
+    cfg = losses.LossConfig.from_defaults(bits=4)
     w = np.asarray(losses.hist_weights(jnp.array([0.0, 0.255, 0.51, 0.7]), cfg))
     np.testing.assert_allclose(w, [1.0, math.exp(0.765), 1.0, math.exp(3 * (0.51 - 0.7))], rtol=1e-6)
 
 
 def test_gradients_only_through_predicted_mask():
-    cfg = losses.LossConfig(bits=2)
+    cfg = losses.LossConfig.from_defaults(bits=2)
     mask = jnp.array([[[5.0, -5.0]]])  # pixel 0 predicted object, pixel 1 background
     codes = jnp.zeros((1, 1, 2, 2))
     batch = {"mask": jnp.array([[[1.0, 0.0]]]), "codes": jnp.array([[[3, 3]]])}
@@ -132,13 +132,13 @@ def test_gradients_only_through_predicted_mask():
 
 
 def test_digit_targets_background_is_zero():
-    cfg = losses.LossConfig(bits=4, radix=4, hist_weighting=False)
+    cfg = losses.LossConfig.from_defaults(bits=4, radix=4, hist_weighting=False)
     d = losses.digit_targets(jnp.array([[[-1, 0b1101]]]), cfg)
     assert np.asarray(d).tolist() == [[[[0, 0], [3, 1]]]]
 
 
 def test_config_errors():
     with pytest.raises(ValueError, match="only for binary"):
-        losses.LossConfig(bits=16, radix=4)
+        losses.LossConfig.from_defaults(bits=16, radix=4)
     with pytest.raises(ValueError, match="not a multiple"):
-        losses.LossConfig(bits=10, radix=16, hist_weighting=False)
+        losses.LossConfig.from_defaults(bits=10, radix=16, hist_weighting=False)

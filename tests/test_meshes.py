@@ -5,7 +5,7 @@ import pytest
 import trimesh
 import trimesh.creation
 
-from zebrajax import meshes
+from zebrajax.surface import meshes
 
 
 def _box():

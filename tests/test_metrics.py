@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from zebrajax import bop, metrics
+from zebrajax.evaluation import metrics
+from zebrajax.formats import bop
 
 
 def _rz(a):

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from zebrajax import interop, model
+from zebrajax.model import interop
+from zebrajax.model import network as model
 
 REF = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "reference"
 
@@ -28,7 +29,7 @@ def _reference(name):
     (4, 16, "official_state_dict_r4.tsv", 29_118_113)])
 def test_every_official_tensor_has_its_shape(radix, bits, tsv, total):
     ref = _reference(tsv)
-    net = model.ZebraPoseNet(model.NetConfig(bits=bits, radix=radix))
+    net = model.ZebraPoseNet(model.NetConfig.from_defaults(bits=bits, radix=radix))
     v = _shapes(net)
     assert model.count_params(v["params"]) == total
     ours = interop.to_official(jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), v))
@@ -46,9 +47,9 @@ def test_every_official_tensor_has_its_shape(radix, bits, tsv, total):
 
 
 def test_radix_256_parameter_count():
-    v = _shapes(model.ZebraPoseNet(model.NetConfig(bits=16, radix=256)))
+    v = _shapes(model.ZebraPoseNet(model.NetConfig.from_defaults(bits=16, radix=256)))
     assert model.count_params(v["params"]) == 29_272_193  # zebrapose-reference §5.2
-    v = _shapes(model.ZebraPoseNet(model.NetConfig(bits=16, radix=16)))
+    v = _shapes(model.ZebraPoseNet(model.NetConfig.from_defaults(bits=16, radix=16)))
     assert model.count_params(v["params"]) == 29_128_385
 
 
@@ -82,7 +83,7 @@ def test_transposed_conv_matches_pytorch_definition():
 
 @pytest.fixture(scope="module")
 def tiny():
-    net = model.ZebraPoseNet(model.NetConfig(bits=8, base_width=8, blocks=(1, 1, 1, 1)))
+    net = model.ZebraPoseNet(model.NetConfig.from_defaults(bits=8, base_width=8, blocks=(1, 1, 1, 1)))
     return net, jax.jit(lambda k: model.init_variables(net, k, 64))(jax.random.key(0))
 
 
@@ -96,7 +97,7 @@ def test_small_config_shapes_and_modes(tiny):
     changed = jax.tree.map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))),
                            upd["batch_stats"], v["batch_stats"])
     assert all(jax.tree.leaves(changed))
-    net4 = model.ZebraPoseNet(model.NetConfig(bits=8, radix=16, base_width=8, blocks=(1, 1, 1, 1)))
+    net4 = model.ZebraPoseNet(model.NetConfig.from_defaults(bits=8, radix=16, base_width=8, blocks=(1, 1, 1, 1)))
     out4 = jax.eval_shape(net4.init_with_output, jax.random.key(0), x)[0]
     assert out4["codes"].shape == (2, 32, 24, 2, 16)
     with pytest.raises(ValueError, match="multiples of 8"):
@@ -107,7 +108,7 @@ def test_decoder_width_narrows_only_the_upsampling_blocks():
     x = jnp.zeros((1, 64, 64, 3), jnp.float32)
 
     def shapes(**kw):
-        net = model.ZebraPoseNet(model.NetConfig(bits=8, base_width=8, blocks=(1, 1, 1, 1), **kw))
+        net = model.ZebraPoseNet(model.NetConfig.from_defaults(bits=8, base_width=8, blocks=(1, 1, 1, 1), **kw))
         v = jax.eval_shape(net.init, jax.random.key(0), x)
         return {"/".join(str(getattr(k, "key", k)) for k in path): leaf.shape
                 for path, leaf in jax.tree_util.tree_flatten_with_path(v["params"])[0]}

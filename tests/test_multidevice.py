@@ -15,13 +15,18 @@ SCRIPT = r"""
 import json, os
 from functools import partial
 import jax, jax.numpy as jnp, numpy as np
-from zebrajax import config, sharding, train, train_state
+from zebrajax import config
+from zebrajax.model import losses
+from zebrajax.model import network as model
+from zebrajax.training import sharding
+from zebrajax.training import state as train_state
+from zebrajax.training import step as step_lib
 assert len(jax.devices()) == 4, jax.devices()
 cfg = config.load("experiments/quickstart.py", ["input_size=32", "net.base_width=8", "net.bits=4",
                                                 "split_batch=8"])
 tx = train_state.make_optimizer(cfg)
-net = train_state.make_net(cfg)
-loss_cfg = train_state.loss_config(cfg)
+net = model.make_net(cfg)
+loss_cfg = losses.LossConfig.from_config(cfg)
 rng = np.random.default_rng(0)
 batches = [{"image": rng.integers(0, 255, (8, 32, 32, 3), np.uint8),
             "mask": (rng.random((8, 16, 16)) < 0.4).astype(np.float32),
@@ -32,7 +37,7 @@ for n in (1, 4):
     mesh = sharding.make_mesh(jax.devices()[:n])
     repl = sharding.replicated(mesh)
     state = jax.jit(partial(train_state.create, cfg, tx=tx), out_shardings=repl)(jax.random.key(0))
-    step = jax.jit(partial(train.train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=False),
+    step = jax.jit(partial(step_lib.train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=False),
                    out_shardings=(repl, repl, repl))
     losses, hists = [], []
     for b in batches:

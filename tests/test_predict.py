@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from zebrajax import demo, encoding, evaluate, metrics, pnp, predict, render
+from zebrajax import config
+from zebrajax import predict
+from zebrajax.data import crops
+from zebrajax.evaluation import label_net
+from zebrajax.evaluation import metrics
+from zebrajax.pose import pnp
+from zebrajax.rendering import renderer
+from zebrajax.surface import demo
+from zebrajax.surface import encoding
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 
@@ -17,7 +25,7 @@ def enc():
 
 
 def _render(enc, R, t, size=(640, 480)):
-    with render.Renderer(*size) as r:
+    with renderer.Renderer(*size) as r:
         r.add_code_model("o", enc.vertices, enc.faces, enc.face_codes)
         codes, _ = r.render_codes("o", R, t, K)
     return codes
@@ -25,7 +33,7 @@ def _render(enc, R, t, size=(640, 480)):
 
 def oracle(code_map, bits):
     """An apply_fn that crops the ground-truth code map with the affine actually applied."""
-    return evaluate.label_apply_fn(code_map, bits)
+    return label_net.label_apply_fn(code_map, bits)
 
 
 def _bbox(code_map):
@@ -52,7 +60,7 @@ def test_code_map_oracle_recovers_the_pose(enc, method, case):
         box = box + [0, -30, 0, 60]
     if case == "border":
         assert box[0] < 5 or box[1] < 5  # the object touches the border: the crop leaves the image
-    pred = predict.Predictor(oracle(code_map, 16), enc, input_size=256, crop_method=method)
+    pred = predict.Predictor(oracle(code_map, 16), enc, {"crop_method": method, "padding": 1.5})
     (pose,) = pred.predict(np.zeros((480, 640, 3), np.uint8), K, [box])
     assert pose.ok, pose.reason
     assert metrics.re(pose.R, R) < 0.1
@@ -93,7 +101,7 @@ def test_solvers_agree_and_are_deterministic():
     uv[:450] += rng.uniform(-60, 60, (450, 2))  # 30 % outliers
     uv[450:] += rng.normal(0, 0.3, (1050, 2))
     for name in pnp.SOLVERS:
-        cfg = pnp.SolverConfig(name=name, iterations=150 if name == "ransac_epnp" else 400)
+        cfg = pnp.SolverConfig.from_defaults(solver=name, iterations=150 if name == "ransac_epnp" else 400)
         R1, t1, n1, r1 = pnp.solve_host(P, uv, K, cfg)
         R2, t2, n2, r2 = pnp.solve_host(P, uv, K, cfg)
         assert r1 == 0 and n1 > 900, name
@@ -103,21 +111,20 @@ def test_solvers_agree_and_are_deterministic():
     # The seed drives USAC's sampling; OpenCV's classic RANSAC has its own fixed generator.
     uv_noisy = uv + rng.normal(0, 2.0, uv.shape)
     for name, seed_matters in (("ransac_epnp", False), ("magsac", True)):
-        ts = {tuple(pnp.solve_host(P, uv_noisy, K, pnp.SolverConfig(name=name, seed=s,
+        ts = {tuple(pnp.solve_host(P, uv_noisy, K, pnp.SolverConfig.from_defaults(solver=name, seed=s,
                                                                     threshold=3.0))[1])
               for s in (0, 1, 7)}
         assert (len(ts) > 1) == seed_matters, (name, ts)
-    R3, t3, n3, r3 = pnp.solve_host(P[:4], uv[:4], K)
+    R3, t3, n3, r3 = pnp.solve_host(P[:4], uv[:4], K, pnp.SolverConfig.from_defaults())
     assert r3 == 1 and pnp.FAIL_REASONS[r3] == "too few correspondences"
 
 
 def test_threshold_in_output_cells():
-    from zebrajax import transforms
 
     # A 90 x 60 px box, padded 1.5 -> a 135 px square crop, to a 64 px input / 32 px output map:
     # one output cell covers 135 / 32 image pixels.
-    box = transforms.pad_box(np.array([100.0, 80.0, 90.0, 60.0]), 1.5)
-    _, a_out = transforms.crop_affines(box, 64, "crop_square_resize", (640, 480))
+    box = crops.pad_box(np.array([100.0, 80.0, 90.0, 60.0]), 1.5)
+    _, a_out = crops.crop_affines(box, 64, "crop_square_resize", (640, 480))
     ppc = float(pnp.px_per_cell(jnp.asarray(a_out)))
     assert ppc == pytest.approx(135.0 / 32, rel=1e-5)
     # The same correspondences, solved with 1.5 cells and with 1.5 * 135 / 32 image px.
@@ -125,18 +132,18 @@ def test_threshold_in_output_cells():
     P = rng.uniform(-60, 60, (800, 3))
     R, t = _pose(1, [20, -10, 700])
     uv = metrics.project(K, metrics.transform_points(R, t, P)) + rng.normal(0, 3.0, (800, 2))
-    cells = pnp.SolverConfig(threshold=1.5, threshold_units="output")
-    pixels = pnp.SolverConfig(threshold=1.5 * 135.0 / 32)
+    cells = pnp.SolverConfig.from_defaults(threshold=1.5, threshold_units="output")
+    pixels = pnp.SolverConfig.from_defaults(threshold=1.5 * 135.0 / 32)
     got, want = pnp.solve_host(P, uv, K, cells, ppc), pnp.solve_host(P, uv, K, pixels)
     np.testing.assert_array_equal(got[0], want[0])
     assert got[2] == want[2]
     # In image units the scale is ignored; 2 px finds fewer inliers than 6.3 px in 3 px noise.
-    small = pnp.solve_host(P, uv, K, pnp.SolverConfig(threshold=1.5), ppc)
+    small = pnp.solve_host(P, uv, K, pnp.SolverConfig.from_defaults(threshold=1.5), ppc)
     assert small[2] < got[2]
     with pytest.raises(ValueError, match="threshold_units"):
-        pnp.SolverConfig(threshold_units="mm")
+        pnp.SolverConfig.from_defaults(threshold_units="mm")
     with pytest.raises(ValueError, match="threshold must be > 0"):
-        pnp.SolverConfig(threshold=0.0)
+        pnp.SolverConfig.from_defaults(threshold=0.0)
 
 
 def test_sqpnp_refinement_removes_the_depth_bias_of_noisy_3d_points():
@@ -153,7 +160,7 @@ def test_sqpnp_refinement_removes_the_depth_bias_of_noisy_3d_points():
         uv = metrics.project(Kq, metrics.transform_points(np.eye(3), t, P))
         noisy = P + rng.normal(0.0, sigma, P.shape)
         for refine in dz:
-            cfg = pnp.SolverConfig(threshold=1000.0, refine=refine)  # every point an inlier
+            cfg = pnp.SolverConfig.from_defaults(threshold=1000.0, refine=refine)  # every point an inlier
             _, t_est, _, reason = pnp.solve_host(noisy, uv, Kq, cfg)
             assert reason == 0
             dz[refine].append(t_est[2] - t[2])
@@ -162,31 +169,30 @@ def test_sqpnp_refinement_removes_the_depth_bias_of_noisy_3d_points():
     assert np.mean(dz["lm"]) == pytest.approx(attenuation, rel=0.15)
     assert abs(np.mean(dz["sqpnp"])) < 0.1 * attenuation
     with pytest.raises(ValueError, match="refine"):
-        pnp.SolverConfig(refine="gauss-newton")
+        pnp.SolverConfig.from_defaults(refine="gauss-newton")
 
 
 def test_solver_from_config(enc):
-    from zebrajax import config
 
     c = config.base()
-    assert pnp.from_config(c) == pnp.SolverConfig()  # the paper's: RANSAC/EPnP, 2 px, 150
+    assert pnp.from_config(c) == pnp.SolverConfig.from_defaults()  # the paper's: RANSAC/EPnP, 2 px, 150
     config.apply_overrides(c, ["pnp.threshold=1.5", "pnp.threshold_units=output",
                                "pnp.iterations=300", "pnp.refine=sqpnp"])
     got = pnp.from_config(c, "magsac")
-    assert (got.name, got.threshold, got.threshold_units, got.iterations, got.refine) == (
+    assert (got.solver, got.threshold, got.threshold_units, got.iterations, got.refine) == (
         "magsac", 1.5, "output", 300, "sqpnp")
     old = config.restore({"net": {"bits": 8}})  # saved before the pnp section
-    assert pnp.from_config(old) == pnp.SolverConfig()
+    assert pnp.from_config(old) == pnp.SolverConfig.from_defaults()
     c.pnp.threshold_units = "cm"
     with pytest.raises(ValueError, match="threshold_units"):
         pnp.from_config(c)
     # A predictor solves with its training config's section unless told otherwise.
     empty = np.full((480, 640), -1, np.int32)
-    pred = predict.Predictor(oracle(empty, 16), enc, config={"pnp": {"refine": "sqpnp"}})
+    pred = predict.Predictor(oracle(empty, 16), enc, {"pnp": {"refine": "sqpnp"}})
     image = np.zeros((480, 640, 3), np.uint8)
     pred.predict(image, K, [[100, 100, 50, 50]])
     pred.predict(image, K, [[100, 100, 50, 50]], solver="magsac")
-    assert [(k[0].name, k[0].refine) for k in pred._post] == [("ransac_epnp", "sqpnp"),
+    assert [(k[0].solver, k[0].refine) for k in pred._post] == [("ransac_epnp", "sqpnp"),
                                                             ("magsac", "sqpnp")]
 
 
@@ -199,7 +205,8 @@ def test_callback_under_jit_and_vmap():
     uv = np.stack([metrics.project(K, metrics.transform_points(R, t, p)) for p in P]).astype(np.float32)
     valid = np.ones((2, 300), bool)
     valid[1] = False  # the second ROI is empty: ok=False, no exception
-    f = jax.jit(jax.vmap(lambda a, b, v: pnp.solve_pnp(a, b, v, jnp.asarray(K, jnp.float32))))
+    f = jax.jit(jax.vmap(lambda a, b, v: pnp.solve_pnp(a, b, v, jnp.asarray(K, jnp.float32),
+                                                            pnp.SolverConfig.from_defaults())))
     Rs, ts, ns, reasons = f(P, uv, valid)
     assert int(reasons[0]) == 0 and metrics.re(np.asarray(Rs[0]), R) < 0.05
     assert int(reasons[1]) == 1 and int(ns[1]) == 0

@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from zebrajax import demo, render
+from zebrajax.formats import codemap
+from zebrajax.rendering import annotate
+from zebrajax.rendering import renderer
+from zebrajax.surface import demo
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 
@@ -19,7 +22,7 @@ def _pose(seed=0, z=600.0):
 def drill():
     m = demo.demo_mesh(3)
     codes = np.random.default_rng(1).integers(0, 2**16, m.num_faces)
-    r = render.Renderer(640, 480)
+    r = renderer.Renderer(640, 480)
     r.add_code_model("drill", m.vertices, m.faces, codes)
     yield m, codes, r
     r.close()
@@ -77,24 +80,24 @@ def test_every_pixel_holds_one_valid_code(drill):
 
 def test_background_is_distinct_from_code_zero():
     m = demo.demo_mesh(2)
-    with render.Renderer(320, 240) as r:
+    with renderer.Renderer(320, 240) as r:
         r.add_code_model("zeros", m.vertices, m.faces, np.zeros(m.num_faces, np.int64))
         Kc = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
         codes, depth = r.render_codes("zeros", np.eye(3), np.array([0, 0, 700.0]), Kc)
     assert (codes == 0).sum() > 1000
     np.testing.assert_array_equal(codes == 0, depth > 0)
-    assert set(np.unique(codes).tolist()) == {render.BACKGROUND, 0}
+    assert set(np.unique(codes).tolist()) == {codemap.BACKGROUND, 0}
 
 
 def test_pixel_conventions_differ_by_half_a_pixel(drill):
     m, face_codes, _ = drill
     R, t = _pose(4)
-    with render.Renderer(640, 480, pixel_center="bop") as rb:
+    with renderer.Renderer(640, 480, pixel_center="bop") as rb:
         rb.add_code_model("d", m.vertices, m.faces, face_codes)
         bop_codes, _ = rb.render_codes("d", R, t, K)
     K_shift = K.copy()
     K_shift[:2, 2] -= 0.5
-    with render.Renderer(640, 480, pixel_center="opencv") as ro:
+    with renderer.Renderer(640, 480, pixel_center="opencv") as ro:
         ro.add_code_model("d", m.vertices, m.faces, face_codes)
         cv_codes, _ = ro.render_codes("d", R, t, K_shift)
         cv_plain, _ = ro.render_codes("d", R, t, K)
@@ -104,7 +107,7 @@ def test_pixel_conventions_differ_by_half_a_pixel(drill):
 
 def test_arbitrary_size_and_behind_camera():
     m = demo.demo_mesh(1)
-    with render.Renderer(333, 217) as r:
+    with renderer.Renderer(333, 217) as r:
         r.add_mask_model("o", m.vertices, m.faces)
         Kc = np.array([[250.0, 0, 170], [0, 250.0, 100], [0, 0, 1]])
         d = r.render_depth("o", np.eye(3), np.array([0, 0, 500.0]), Kc)
@@ -118,10 +121,10 @@ def test_arbitrary_size_and_behind_camera():
 def test_rgb_channel_order():
     m = demo.demo_mesh(1)
     red = np.tile(np.array([220, 30, 20], np.uint8), (m.num_vertices, 1))
-    with render.Renderer(320, 240) as r:
+    with renderer.Renderer(320, 240) as r:
         r.add_color_model("red", m.vertices, m.faces, red)
         Kc = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
-        rgb, depth = r.render_rgb(["red"], [render.pose_matrix(np.eye(3), [0, 0, 500])], Kc,
+        rgb, depth = r.render_rgb(["red"], [renderer.pose_matrix(np.eye(3), [0, 0, 500])], Kc,
                                   lights=[("directional", (1, 1, 1), 3.0, (0, 0, 1))])
     px = rgb[depth > 0].astype(float).mean(0)
     assert px[0] > 2 * px[1] and px[0] > 2 * px[2]
@@ -132,7 +135,7 @@ def test_visible_masks_partition_the_union():
     rng = np.random.default_rng(0)
     depths = [np.where(rng.random((40, 50)) < 0.5, rng.uniform(100, 900, (40, 50)), 0)
               for _ in range(4)]
-    vis = render.visible_masks(depths)
+    vis = annotate.visible_masks(depths)
     stack = np.stack(vis)
     assert stack.sum(0).max() == 1  # disjoint
     np.testing.assert_array_equal(stack.any(0), np.stack(depths).max(0) > 0)  # cover the union
@@ -145,17 +148,17 @@ def test_visible_masks_partition_the_union():
 def test_bbox_convention():
     m = np.zeros((10, 10), bool)
     m[2:5, 3:9] = True  # x 3..8, y 2..4
-    assert render.bbox_from_mask(m) == [3, 2, 5, 2]  # w = x_max - x_min (BOP toolkit)
-    assert render.bbox_from_mask(m, offset=(4, 1)) == [-1, 1, 5, 2]
-    assert render.bbox_from_mask(np.zeros((3, 3), bool)) == [-1, -1, -1, -1]
+    assert annotate.bbox_from_mask(m) == [3, 2, 5, 2]  # w = x_max - x_min (BOP toolkit)
+    assert annotate.bbox_from_mask(m, offset=(4, 1)) == [-1, 1, 5, 2]
+    assert annotate.bbox_from_mask(np.zeros((3, 3), bool)) == [-1, -1, -1, -1]
 
 
 def test_code_map_file_round_trip(tmp_path):
-    codes = np.full((5, 7), render.BACKGROUND, np.int32)
+    codes = np.full((5, 7), codemap.BACKGROUND, np.int32)
     codes[1, 1], codes[2, 3], codes[4, 6], codes[0, 0] = 0, 65535, 2**23 + 5, 1
     p = str(tmp_path / "c.png")
-    render.write_code_map(p, codes)
-    np.testing.assert_array_equal(render.read_code_map(p), codes)
+    codemap.write_code_map(p, codes)
+    np.testing.assert_array_equal(codemap.read_code_map(p), codes)
     with pytest.raises(FileNotFoundError, match="missing.png"):
-        render.read_code_map(str(tmp_path / "missing.png"))
+        codemap.read_code_map(str(tmp_path / "missing.png"))
     assert not list(tmp_path.glob("*.tmp*"))

@@ -5,7 +5,12 @@ import shutil
 import numpy as np
 import pytest
 
-from zebrajax import bop, encode, encoding, render, render_labels
+from zebrajax import render_labels
+from zebrajax.formats import bop
+from zebrajax.formats import codemap
+from zebrajax.rendering import labels as labels_lib
+from zebrajax.surface import encoding
+from zebrajax.surface import folder
 from tests.helpers import synthetic_dataset
 
 
@@ -19,7 +24,7 @@ def _code_files(root):
 
 
 def test_code_maps_cover_the_object_with_its_codes(dataset):
-    stats = render_labels.run(str(dataset), "train_pbr", progress=False)
+    stats = labels_lib.run(str(dataset), "train_pbr", progress=False)
     assert stats["images"] == 4
     encs = {o: encoding.load(dataset / "zebrajax_codes" / f"obj_{o:06d}.npz") for o in (1, 2, 3)}
     n = 0
@@ -29,7 +34,7 @@ def test_code_maps_cover_the_object_with_its_codes(dataset):
         for im_id, insts in gts.items():
             for gt_id, g in enumerate(insts):
                 p = dataset / "train_pbr_codes" / f"{scene_id:06d}" / f"{im_id:06d}_{gt_id:06d}.png"
-                codes = render.read_code_map(str(p))
+                codes = codemap.read_code_map(str(p))
                 full = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, False))
                 obj = codes >= 0
                 # Amodal code map == full silhouette (rendered from the upsampled mesh; edge
@@ -43,16 +48,16 @@ def test_code_maps_cover_the_object_with_its_codes(dataset):
 
 
 def test_resume_and_workers(dataset, tmp_path):
-    render_labels.run(str(dataset), "train_pbr", progress=False)
+    labels_lib.run(str(dataset), "train_pbr", progress=False)
     files = _code_files(dataset)
     victim = files[1]
     before = victim.read_bytes()
     victim.unlink()
-    stats = render_labels.run(str(dataset), "train_pbr", progress=False)
+    stats = labels_lib.run(str(dataset), "train_pbr", progress=False)
     assert stats["skipped"] == 3 and stats["files"] == 1
     assert victim.read_bytes() == before
     out = tmp_path / "par"
-    render_labels.run(str(dataset), "train_pbr", out_dir=str(out), workers=2, progress=False)
+    labels_lib.run(str(dataset), "train_pbr", out_dir=str(out), workers=2, progress=False)
     for f in files:
         rel = f.relative_to(dataset / "train_pbr_codes")
         assert (out / rel).read_bytes() == f.read_bytes()
@@ -64,7 +69,7 @@ def test_masks_rendered_where_missing(dataset, tmp_path):
     scene = root / "train_pbr" / "000000"
     shutil.rmtree(scene / "mask")
     shutil.rmtree(scene / "mask_visib")
-    render_labels.run(str(root), "train_pbr", out_dir=str(tmp_path / "codes"), progress=False)
+    labels_lib.run(str(root), "train_pbr", out_dir=str(tmp_path / "codes"), progress=False)
     for p in sorted((dataset / "train_pbr" / "000000" / "mask_visib").glob("*.png")):
         new = bop.load_mask(scene / "mask_visib" / p.name)
         old = bop.load_mask(p)
@@ -75,22 +80,22 @@ def test_masks_rendered_where_missing(dataset, tmp_path):
 
 def test_errors(dataset, tmp_path):
     with pytest.raises(FileNotFoundError, match="python -m zebrajax.encode"):
-        render_labels.run(str(dataset), "train_pbr", codes_dir=str(tmp_path / "none"),
+        labels_lib.run(str(dataset), "train_pbr", codes_dir=str(tmp_path / "none"),
                           progress=False)
     other = tmp_path / "codes6"
-    encode.encode_folder(encode.find_models(str(dataset / "models")), str(other), bits=6,
+    folder.encode_folder(folder.find_models(str(dataset / "models")), str(other), bits=6,
                          seed=5, progress=False)
     with pytest.raises(ValueError, match="another encoding"):
-        render_labels.run(str(dataset), "train_pbr", codes_dir=str(other), progress=False)
+        labels_lib.run(str(dataset), "train_pbr", codes_dir=str(other), progress=False)
     assert render_labels.main(["--dataset-root", str(tmp_path), "--split", "x"]) == 2
 
 
 def test_real_lmo_labels(lmo_root, tmp_path):
     root = tmp_path / "lmo"
     shutil.copytree(lmo_root, root)
-    models = encode.find_models(str(root / "models"))
-    encode.encode_folder({1: models[1]}, str(root / "zebrajax_codes"), bits=12, progress=False)
-    render_labels.run(str(root), "test", objects={1}, progress=False)
+    models = folder.find_models(str(root / "models"))
+    folder.encode_folder({1: models[1]}, str(root / "zebrajax_codes"), bits=12, progress=False)
+    labels_lib.run(str(root), "test", objects={1}, progress=False)
     scene = root / "test" / "000002"
     infos = bop.load_scene_gt_info(scene / "scene_gt_info.json")
     gts = bop.load_scene_gt(scene / "scene_gt.json")
@@ -101,7 +106,7 @@ def test_real_lmo_labels(lmo_root, tmp_path):
             need = i.px_count_visib - (i.px_count_all - i.px_count_valid)
             assert mv.sum() >= 0.95 * need
             if g.obj_id == 1:
-                codes = render.read_code_map(
+                codes = codemap.read_code_map(
                     str(root / "test_codes" / "000002" / f"{im_id:06d}_{gt_id:06d}.png"))
                 full = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, False))
                 assert abs(int((codes >= 0).sum()) - int(full.sum())) <= 0.05 * full.sum() + 20

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from zebrajax import bop, meshes, render
+from zebrajax.formats import bop
+from zebrajax.rendering import annotate
+from zebrajax.surface import meshes
 
 
 @pytest.fixture(scope="module")
@@ -12,7 +14,7 @@ def lmo_annotations(lmo_root):
     cams = bop.load_scene_camera(scene / "scene_camera.json")
     gts = bop.load_scene_gt(scene / "scene_gt.json")
     infos = bop.load_scene_gt_info(scene / "scene_gt_info.json")
-    ann = render.SceneAnnotator(640, 480)  # default pixel_center="bop"
+    ann = annotate.SceneAnnotator(640, 480)  # default pixel_center="bop"
     for obj_id in bop.DATASETS["lmo"].obj_ids:
         m = meshes.load_mesh(bop.model_path(lmo_root / "models", obj_id))
         ann.add(obj_id, m.vertices, m.faces)

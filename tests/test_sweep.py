@@ -13,13 +13,15 @@ import cv2
 import numpy as np
 import pytest
 
-from zebrajax import evaluate, sweep
+from zebrajax import sweep
+from zebrajax.evaluation import report
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 from tests.test_train import TINY  # noqa: E402
 
 SWEEP_FILE = '''
 import os
+
 from zebrajax import config
 
 SWEEP_EVAL = {{"solvers": ("ransac_epnp", "magsac"), "bits_used": (4, 6, 8)}}
@@ -66,7 +68,7 @@ def test_sweep_trains_points_evaluates_and_collects(tmp_path):
         assert res["ignore_bits"] == 8 - int(r["bits_used"]) and res["solver"] == r["solver"]
     # Truncation is the evaluation's ignore_bits: recomputed directly it gives the same numbers.
     point = sweep.load_sweep(cfg_path)[0]
-    direct = evaluate.run(point["config"], str(wd / "radix-2"), solver="ransac_epnp",
+    direct = report.run(point["config"], str(wd / "radix-2"), solver="ransac_epnp",
                           ignore_bits=4, out_dir=str(tmp_path / "direct"), progress=False,
                           labels=False)
     coll = [r for r in rows if r["point"] == "radix-2" and r["solver"] == "ransac_epnp"

@@ -7,11 +7,15 @@ import cv2
 import numpy as np
 import pytest
 
-from zebrajax import bop, render, synthesize
+from zebrajax import synthesize
+from zebrajax.formats import bop
+from zebrajax.rendering import annotate
+from zebrajax.rendering import synthesis
 
-CFG = synthesize.SynthConfig(width=320, height=240,
+CFG = synthesis.SynthConfig.from_defaults(width=320, height=240,
                              K=(300.0, 0.0, 160.0, 0.0, 300.0, 120.0, 0.0, 0.0, 1.0),
-                             min_objects=3, max_objects=5, images_per_scene=3)
+                             min_objects=3, max_objects=5, images_per_scene=3,
+                             demo=True)
 
 
 def _digest(root):
@@ -26,7 +30,7 @@ def _digest(root):
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory):
     out = tmp_path_factory.mktemp("synth")
-    synthesize.synthesize(None, str(out), 5, seed=3, cfg=CFG, demo=True, progress=False)
+    synthesis.synthesize(CFG, str(out), 5, seed=3, progress=False)
     return out
 
 
@@ -60,9 +64,9 @@ def test_writes_a_complete_bop_split(synth):
                 assert i.px_count_all >= m.sum()  # also counts the part outside the image
                 assert i.visib_fract == pytest.approx(mv.sum() / max(i.px_count_all, 1))
                 if mv.any():
-                    assert list(i.bbox_visib) == render.bbox_from_mask(mv)
+                    assert list(i.bbox_visib) == annotate.bbox_from_mask(mv)
                     if i.px_count_all == m.sum():  # fully inside: bbox_obj is the mask's box
-                        assert list(i.bbox_obj) == render.bbox_from_mask(m)
+                        assert list(i.bbox_obj) == annotate.bbox_from_mask(m)
                     else:  # truncated: the box reaches outside the image
                         x, y, w, h = i.bbox_obj
                         assert x < 0 or y < 0 or x + w >= 320 or y + h >= 240
@@ -88,25 +92,25 @@ def test_scenes_have_occlusions(synth):
 
 def test_deterministic_and_resumable(synth, tmp_path):
     a = tmp_path / "a"
-    synthesize.synthesize(None, str(a), 3, seed=3, cfg=CFG, demo=True, progress=False)
+    synthesis.synthesize(CFG, str(a), 3, seed=3, progress=False)
     first = (a / "train_pbr" / "000000" / "rgb" / "000000.jpg").stat().st_mtime_ns
-    stats = synthesize.synthesize(None, str(a), 5, seed=3, cfg=CFG, demo=True, progress=False)
+    stats = synthesis.synthesize(CFG, str(a), 5, seed=3, progress=False)
     assert stats["skipped"] == 3
     assert (a / "train_pbr" / "000000" / "rgb" / "000000.jpg").stat().st_mtime_ns == first
     assert _digest(a) == _digest(synth)  # 3 + 2 resumed == 5 at once, byte for byte
     b = tmp_path / "b"
-    synthesize.synthesize(None, str(b), 2, seed=4, cfg=CFG, demo=True, progress=False)
+    synthesis.synthesize(CFG, str(b), 2, seed=4, progress=False)
     assert (b / "train_pbr/000000/rgb/000000.jpg").read_bytes() != (
         synth / "train_pbr/000000/rgb/000000.jpg").read_bytes()
 
 
 def test_poses_cover_the_view_sphere():
     rng = np.random.default_rng(0)
-    zs = np.array([synthesize._random_rotation(rng)[2] for _ in range(4000)])  # camera axis in model
+    zs = np.array([synthesis._random_rotation(rng)[2] for _ in range(4000)])  # camera axis in model
     # Uniform rotations: the viewing direction is uniform on the sphere, so each coordinate of it is
     # uniform on [-1, 1] (Archimedes): mean 0, variance 1/3.
     assert abs(zs.mean()) < 0.03 and zs.var(axis=0) == pytest.approx(np.full(3, 1 / 3), abs=0.03)
-    R = synthesize._random_rotation(rng)
+    R = synthesis._random_rotation(rng)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
     assert np.linalg.det(R) == pytest.approx(1.0)
 
@@ -118,25 +122,24 @@ def test_cli_errors(tmp_path, capsys):
 
 
 def test_resume_with_other_settings_is_an_error(tmp_path):
-    synthesize.synthesize(None, str(tmp_path), 1, seed=3, cfg=CFG, demo=True, progress=False)
+    synthesis.synthesize(CFG, str(tmp_path), 1, seed=3, progress=False)
     import dataclasses
 
     other = dataclasses.replace(CFG, views="upper")
     with pytest.raises(ValueError, match="other settings"):
-        synthesize.synthesize(None, str(tmp_path), 2, seed=3, cfg=other, demo=True, progress=False)
+        synthesis.synthesize(other, str(tmp_path), 2, seed=3, progress=False)
 
 
 def test_backgrounds_never_depend_on_what_is_installed(monkeypatch, tmp_path):
     import sys
 
-    from zebrajax import synthesize as S
 
-    assert S._natural_images("") == []  # procedural only, whether or not scikit-image is here
+    assert synthesis._natural_images("") == []  # procedural only, whether or not scikit-image is here
     monkeypatch.setitem(sys.modules, "skimage", None)  # as on a machine without it
-    assert S._natural_images("") == []
+    assert synthesis._natural_images("") == []
     with pytest.raises(ImportError, match="scikit-image"):
-        S._natural_images("skimage")
+        synthesis._natural_images("skimage")
     with pytest.raises(FileNotFoundError, match="not found"):
-        S._natural_images(str(tmp_path / "nope"))
+        synthesis._natural_images(str(tmp_path / "nope"))
     with pytest.raises(ValueError, match="no readable images"):
-        S._natural_images(str(tmp_path))
+        synthesis._natural_images(str(tmp_path))

@@ -14,7 +14,17 @@ import jax
 import numpy as np
 import pytest
 
-from zebrajax import checkpoint, config, train, train_state
+from zebrajax import config
+from zebrajax import predict
+from zebrajax import train
+from zebrajax.evaluation import scoring
+from zebrajax.model import checkpoint
+from zebrajax.model import losses
+from zebrajax.model import network as model
+from zebrajax.training import logger
+from zebrajax.training import loop
+from zebrajax.training import state as train_state
+from zebrajax.training import step as step_lib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = ["input_size=32", "net.base_width=8", "net.blocks=1,1,1,1", "net.bits=8",
@@ -32,9 +42,10 @@ def _final_state(cfg, workdir):
     tx = train_state.make_optimizer(cfg)
     template = train_state.abstract(cfg, tx)
     mngr = checkpoint.manager(workdir)
-    state, data_state, cfg_json = checkpoint.restore(mngr, template)
+    variables, train_items, data_state, cfg_json = checkpoint.restore_training(
+        mngr, template.variables, template.train_items)
     mngr.close()
-    return state, data_state, cfg_json
+    return train_state.TrainState.from_items(variables, train_items), data_state, cfg_json
 
 
 def test_smoke_train_checkpoint_and_skip(tmp_path):
@@ -64,7 +75,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     # and save nothing after the good step-2 checkpoint.
     bad = _cfg(tmp_path / "data", ["num_steps=8", "checkpoint_every=2", "log_every=2",
                                    "optim.learning_rate=1e38"])
-    with pytest.raises(train.TrainingDiverged, match="NaN/inf"):
+    with pytest.raises(loop.TrainingDiverged, match="NaN/inf"):
         train.train_and_evaluate(bad, str(tmp_path / "run"), progress=False)
     wd = tmp_path / "run" / "obj_000001"
     steps = sorted(int(p.name) for p in (wd / "checkpoints").iterdir() if p.name.isdigit())
@@ -128,8 +139,8 @@ def test_full_size_paper_network_one_step():
              "mask": (rng.random((2, 32, 32)) < 0.4).astype(np.float32),
              "full_mask": (rng.random((2, 32, 32)) < 0.5).astype(np.float32),
              "codes": rng.integers(-1, 2**16, (2, 32, 32)).astype(np.int32)}
-    step = jax.jit(partial(train.train_step, net=train_state.make_net(cfg),
-                           loss_cfg=train_state.loss_config(cfg), tx=tx, bgr=False))
+    step = jax.jit(partial(step_lib.train_step, net=model.make_net(cfg),
+                           loss_cfg=losses.LossConfig.from_config(cfg), tx=tx, bgr=False))
     before = np.asarray(state.params["layer5_2"]["conv2"]["kernel"]).copy()
     new, metrics, finite = step(state, batch)
     assert bool(finite) and np.isfinite(float(metrics["loss"]))
@@ -158,7 +169,6 @@ def test_cosine_schedule_matches_the_closed_form():
 
 
 def test_validation_keeps_the_best_checkpoint(tmp_path):
-    from zebrajax import evaluate, predict
 
     extra = ["num_steps=6", "checkpoint_every=2", "log_every=2", "val_every=2",
              "val_split=val_pbr", "synthetic.val_images=3", "val_max_images=3",
@@ -183,7 +193,7 @@ def test_validation_keeps_the_best_checkpoint(tmp_path):
     assert predict.load(str(wd / "best")).checkpoint["which"] == "best"
     assert predict.load(str(wd)).checkpoint == {"which": "last", "step": 6, "workdir": str(wd)}
     vcfg = _cfg(tmp_path / "data", extra + ["test_split=val_pbr"])
-    again = evaluate.evaluate_object(vcfg, 1, str(wd), pred, pictures=0, progress=False,
+    again = scoring.evaluate_object(vcfg, 1, str(wd), pred, pictures_max=0, progress=False,
                                      use_labels=False, max_images=3)["summary"]
     for k in ("add_s_recall", "auc_add_s_or_add", "instances"):
         assert again[k] == pytest.approx(top[1][k]), k
@@ -197,8 +207,50 @@ def test_validation_needs_its_split(tmp_path):
 
 def test_logger_drops_a_half_written_row(tmp_path):
     (tmp_path / "metrics.jsonl").write_text('{"step": 1, "loss": 2.0}\n{"step": 2, "lo')
-    log = train._Logger(str(tmp_path))
+    log = logger.MetricsWriter(str(tmp_path))
     log.jsonl.write(json.dumps({"step": 2, "loss": 1.5}) + "\n")
     log.close()
     rows = [json.loads(l) for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert rows == [{"step": 1, "loss": 2.0}, {"step": 2, "loss": 1.5}]
+
+
+def test_checkpoints_of_the_old_layout_still_load(tmp_path):
+    """A checkpoint written before variables and optimizer state were split (one "state" item
+    holding the whole train state, with its unused rng field) still loads for inference and
+    resumes training exactly like the same checkpoint in the new layout."""
+    import shutil
+
+    import orbax.checkpoint as ocp
+
+    data = tmp_path / "data"
+    cfg2 = _cfg(data, ["num_steps=2", "checkpoint_every=2", "log_every=1"])
+    new = tmp_path / "new"
+    train.train_and_evaluate(cfg2, str(new), progress=False)
+    wd = new / "obj_000001"
+    state, data_state, cfg_json = _final_state(cfg2, str(wd))
+    old = tmp_path / "old" / "obj_000001"
+    old.mkdir(parents=True)
+    shutil.copy(wd / checkpoint.ENCODING_FILE, old / checkpoint.ENCODING_FILE)
+    legacy = {"step": state.step, "params": state.params, "batch_stats": state.batch_stats,
+              "opt_state": state.opt_state, "hist": state.hist,
+              "rng": np.zeros(2, np.uint32)}
+    mngr = ocp.CheckpointManager(str(old / "checkpoints"),
+                                 options=ocp.CheckpointManagerOptions(create=True))
+    mngr.save(2, args=ocp.args.Composite(state=ocp.args.StandardSave(legacy),
+                                         data=ocp.args.JsonSave(data_state),
+                                         config=ocp.args.JsonSave(cfg_json)))
+    mngr.wait_until_finished()
+    mngr.close()
+    assert sorted(os.listdir(old / "checkpoints" / "2")).count("state") == 1
+    a, b = predict.load(str(wd)), predict.load(str(old))
+    assert b.checkpoint["step"] == 2
+    for x, y in zip(jax.tree.leaves(a.variables), jax.tree.leaves(b.variables)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    cfg4 = _cfg(data, ["num_steps=4", "checkpoint_every=2", "log_every=1"])
+    train.train_and_evaluate(cfg4, str(new), progress=False)
+    train.train_and_evaluate(cfg4, str(tmp_path / "old"), progress=False)
+    s_new, _, _ = _final_state(cfg4, str(wd))
+    s_old, _, _ = _final_state(cfg4, str(old))
+    assert int(s_old.step) == 4
+    for x, y in zip(jax.tree.leaves(s_new), jax.tree.leaves(s_old)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from zebrajax import transforms as T
+from zebrajax.data import augment
+from zebrajax.data import crops
+from zebrajax.data import transforms
 
 # --------------------------------------------------------------------------------------------
 # Boxes.
@@ -15,19 +17,19 @@ from zebrajax import transforms as T
 
 
 def test_pad_box_is_the_padded_float_box():
-    assert T.pad_box([10, 20, 31, 40], 1.5) == (25.5, 40.0, 46.5, 60.0)
-    assert T.pad_box([0, 0, 5, 7], 1.0) == (2.5, 3.5, 5.0, 7.0)
-    assert T.pad_box([4, 0, 0, 7], 1.0) == (4.0, 3.5, 1.0, 7.0)  # w = 0: one pixel column
+    assert crops.pad_box([10, 20, 31, 40], 1.5) == (25.5, 40.0, 46.5, 60.0)
+    assert crops.pad_box([0, 0, 5, 7], 1.0) == (2.5, 3.5, 5.0, 7.0)
+    assert crops.pad_box([4, 0, 0, 7], 1.0) == (4.0, 3.5, 1.0, 7.0)  # w = 0: one pixel column
     with pytest.raises(ValueError, match="negative"):
-        T.pad_box([-1, -1, -1, -1])
+        crops.pad_box([-1, -1, -1, -1])
     with pytest.raises(ValueError, match="4 finite"):
-        T.pad_box([0, 0, 7])
+        crops.pad_box([0, 0, 7])
 
 
 def test_zoom_in_box_statistics():
     rng = np.random.default_rng(0)
     x, y, w, h = 100.0, 50.0, 40.0, 80.0
-    boxes = np.array([T.zoom_in_box([x, y, w, h], rng) for _ in range(4000)])
+    boxes = np.array([crops.zoom_in_box([x, y, w, h], rng) for _ in range(4000)])
     cx, cy, bw, bh = boxes.T
     sx, sy = (cx - (x + w / 2)) / w, (cy - (y + h / 2)) / h
     s = bw / (w * 1.5)
@@ -46,7 +48,7 @@ def test_zoom_in_box_statistics():
 @given(x=st.floats(-50, 600), y=st.floats(-50, 400), w=st.floats(1, 300), h=st.floats(1, 300),
        seed=st.integers(0, 2**32 - 1), pad=st.floats(1.0, 2.0))
 def test_zoom_in_box_ranges_any_box(x, y, w, h, seed, pad):
-    cx, cy, bw, bh = T.zoom_in_box([x, y, w, h], np.random.default_rng(seed), padding=pad)
+    cx, cy, bw, bh = crops.zoom_in_box([x, y, w, h], np.random.default_rng(seed), padding=pad)
     s = bw / (w * pad)
     assert 0.75 - 1e-9 <= s <= 1.25 + 1e-9
     assert bh == pytest.approx(h * s * pad, rel=1e-9)
@@ -60,50 +62,50 @@ def test_zoom_in_box_ranges_any_box(x, y, w, h, seed, pad):
 
 def test_crop_square_resize_by_hand():
     # Square box: S = 64 at (68, 18), 128 px: scale 2, u = 2 (x - 68) - 0.5.
-    A = T.crop_affine((100, 50, 64, 64), 128)
+    A = crops.crop_affine((100, 50, 64, 64), 128)
     np.testing.assert_allclose(A, [[2, 0, -136.5], [0, 2, -36.5]])
     # Non-square: S = max(80, 40) = 80, left/top edges 60, 10; scale 128 / 80 = 1.6.
-    A = T.crop_affine((100, 50, 80, 40), 128)
+    A = crops.crop_affine((100, 50, 80, 40), 128)
     np.testing.assert_allclose(A, [[1.6, 0, -60 * 1.6 - 0.5], [0, 1.6, -10 * 1.6 - 0.5]])
     # Partly outside the image: nothing is clipped (S = 100, edges at -40, -20).
-    A = T.crop_affine((10, 30, 100, 60), 256, image_size=(320, 240))
+    A = crops.crop_affine((10, 30, 100, 60), 256, image_size=(320, 240))
     np.testing.assert_allclose(A, [[2.56, 0, 40 * 2.56 - 0.5], [0, 2.56, 20 * 2.56 - 0.5]])
     # Output pixel centres go back to x0 + (j + 0.5) S / out.
     j = np.arange(256)
-    back = T.apply_affine(T.invert_affine(A), np.stack([j, j], 1))
+    back = crops.apply_affine(crops.invert_affine(A), np.stack([j, j], 1))
     np.testing.assert_allclose(back[:, 0], -40 + (j + 0.5) * 100 / 256, atol=1e-9)
     np.testing.assert_allclose(back[:, 1], -20 + (j + 0.5) * 100 / 256, atol=1e-9)
     # The window's edges go to the map's edges.
-    np.testing.assert_allclose(T.apply_affine(A, [[-40, -20], [60, 80]]),
+    np.testing.assert_allclose(crops.apply_affine(A, [[-40, -20], [60, 80]]),
                                [[-0.5, -0.5], [255.5, 255.5]])
 
 
 def test_crop_resize_by_hand():
     W, H = 320, 240
     # Inside the image: stretched, separate scales 128/80 and 128/40.
-    A = T.crop_affine((100, 50, 80, 40), 128, "crop_resize", (W, H))
+    A = crops.crop_affine((100, 50, 80, 40), 128, "crop_resize", (W, H))
     np.testing.assert_allclose(A, [[1.6, 0, -60 * 1.6 - 0.5], [0, 3.2, -30 * 3.2 - 0.5]])
     # Partly outside: x in [-20, 40] -> [-0.5, 40], y in [200, 260] -> [200, 239.5].
-    A = T.crop_affine((10, 230, 60, 60), 128, "crop_resize", (W, H))
+    A = crops.crop_affine((10, 230, 60, 60), 128, "crop_resize", (W, H))
     kx, ky = 128 / 40.5, 128 / 39.5
     np.testing.assert_allclose(A, [[kx, 0, 0.5 * kx - 0.5], [0, ky, -200 * ky - 0.5]])
-    np.testing.assert_allclose(T.apply_affine(A, [[-0.5, 200], [40, 239.5]]),
+    np.testing.assert_allclose(crops.apply_affine(A, [[-0.5, 200], [40, 239.5]]),
                                [[-0.5, -0.5], [127.5, 127.5]])
     with pytest.raises(ValueError, match="image_size"):
-        T.crop_affine((10, 230, 60, 60), 128, "crop_resize")
+        crops.crop_affine((10, 230, 60, 60), 128, "crop_resize")
     with pytest.raises(ValueError, match="outside"):
-        T.crop_affine((-100, 50, 60, 60), 128, "crop_resize", (W, H))
+        crops.crop_affine((-100, 50, 60, 60), 128, "crop_resize", (W, H))
     with pytest.raises(ValueError, match="unknown crop method"):
-        T.crop_affine((10, 230, 60, 60), 128, "crop_warp")
+        crops.crop_affine((10, 230, 60, 60), 128, "crop_warp")
 
 
 def test_input_and_output_crops_differ_by_the_half_pixel_scale():
     for box in ((100, 50, 80, 40), (3.3, 200.7, 91.1, 17.2)):
-        for method in T.CROP_METHODS:
-            a128 = T.crop_affine(box, 128, method, (320, 240))
-            a256 = T.crop_affine(box, 256, method, (320, 240))
-            np.testing.assert_allclose(T.compose_affine(T.scale_affine(2), a128), a256, atol=1e-9)
-            np.testing.assert_allclose(T.compose_affine(T.invert_affine(a128), a128),
+        for method in crops.CROP_METHODS:
+            a128 = crops.crop_affine(box, 128, method, (320, 240))
+            a256 = crops.crop_affine(box, 256, method, (320, 240))
+            np.testing.assert_allclose(crops.compose_affine(crops.scale_affine(2), a128), a256, atol=1e-9)
+            np.testing.assert_allclose(crops.compose_affine(crops.invert_affine(a128), a128),
                                        [[1, 0, 0], [0, 1, 0]], atol=1e-12)
 
 
@@ -137,11 +139,11 @@ def test_warp_labels_samples_the_nearest_source_pixel(box, method, out):
     W, H = 320, 240
     ys, xs = np.mgrid[0:H, 0:W]
     coded = (ys * W + xs).astype(np.int32)  # each pixel holds its own coordinates
-    A = T.crop_affine(box, out, method, (W, H))
-    got = T.warp_labels(coded, A, out, fill=-1)
+    A = crops.crop_affine(box, out, method, (W, H))
+    got = crops.warp_labels(coded, A, out, fill=-1)
     assert got.dtype == np.int32 and got.shape == (out, out)
     i, j = np.mgrid[0:out, 0:out]
-    src = T.apply_affine(T.invert_affine(A), np.stack([j, i], -1).astype(np.float64))
+    src = crops.apply_affine(crops.invert_affine(A), np.stack([j, i], -1).astype(np.float64))
     ok = np.zeros(got.shape, bool)
     exact = None
     for x in _nearest_candidates(src[..., 0]):
@@ -164,10 +166,10 @@ def test_warp_image_is_bilinear_at_the_same_points(box, method):
     W, H = 320, 240
     ys, xs = np.mgrid[0:H, 0:W].astype(np.float32)
     img = np.stack([xs, ys], -1)  # a linear ramp: bilinear interpolation is exact
-    A = T.crop_affine(box, 256, method, (W, H))
-    got = T.warp_image(img, A, 256)
+    A = crops.crop_affine(box, 256, method, (W, H))
+    got = crops.warp_image(img, A, 256)
     i, j = np.mgrid[0:256, 0:256]
-    src = T.apply_affine(T.invert_affine(A), np.stack([j, i], -1).astype(np.float64))
+    src = crops.apply_affine(crops.invert_affine(A), np.stack([j, i], -1).astype(np.float64))
     x, y = src[..., 0], src[..., 1]
     inner = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
     assert inner.mean() > 0.2
@@ -190,17 +192,17 @@ def test_warp_labels_keeps_values_exactly(dtype, fill):
         lab = rng.integers(lo, hi, size=(240, 320), endpoint=True).astype(dtype)
     lab[0, 0] = np.asarray(fill, dtype)  # the fill value may also occur inside
     for box in ((100, 80, 150, 90), (10, 10, 200, 200), (300, 230, 37.3, 91.7)):
-        out = T.warp_labels(lab, T.crop_affine(box, 128), 128, fill=fill)
+        out = crops.warp_labels(lab, crops.crop_affine(box, 128), 128, fill=fill)
         assert out.dtype == lab.dtype
         assert set(np.unique(out).tolist()) <= set(np.unique(lab).tolist()) | {fill}
     with pytest.raises(ValueError, match=r"\(H, W\)"):
-        T.warp_labels(np.zeros((4, 4, 2), np.uint8), np.eye(2, 3), 8)
+        crops.warp_labels(np.zeros((4, 4, 2), np.uint8), np.eye(2, 3), 8)
 
 
 def test_warp_labels_big_codes():
     codes = np.full((60, 80), -1, np.int32)
     codes[10:50, 20:60] = np.arange(40 * 40).reshape(40, 40) * 9973 + 2**23
-    out = T.warp_labels(codes, T.crop_affine((40, 30, 40, 40), 80), 80, fill=-1)
+    out = crops.warp_labels(codes, crops.crop_affine((40, 30, 40, 40), 80), 80, fill=-1)
     assert set(np.unique(out).tolist()) <= set(np.unique(codes).tolist())
     assert (out >= 2**23).mean() > 0.9
 
@@ -218,7 +220,7 @@ def test_add_range_per_channel_and_saturation():
     rng = np.random.default_rng(0)
     vals, mixed = [], 0
     for _ in range(600):
-        out = T.add(_const(100), rng, (-20, 20), per_channel=0.3)
+        out = augment.add(_const(100), rng, (-20, 20), per_channel=0.3)
         ch = out[0, 0].astype(int) - 100
         assert np.all(out == out[0, 0])  # one value per channel, the same everywhere
         vals.extend(ch.tolist())
@@ -226,21 +228,21 @@ def test_add_range_per_channel_and_saturation():
     assert min(vals) == -20 and max(vals) == 20 and set(vals) <= set(range(-20, 21))
     assert 0.2 < mixed / 600 < 0.4  # per_channel=0.3 (ties among 41 values are rare)
     for _ in range(50):
-        out = T.add(_const(100), rng, per_channel=0.0)
+        out = augment.add(_const(100), rng, per_channel=0.0)
         assert len(set(out[0, 0].tolist())) == 1
-    np.testing.assert_array_equal(T.add(_const(250), rng, (20, 20)), _const(255))
-    np.testing.assert_array_equal(T.add(_const(5), rng, (-20, -20)), _const(0))
+    np.testing.assert_array_equal(augment.add(_const(250), rng, (20, 20)), _const(255))
+    np.testing.assert_array_equal(augment.add(_const(5), rng, (-20, -20)), _const(0))
 
 
 def test_invert_per_channel():
     rng = np.random.default_rng(0)
     img = np.zeros((8, 8, 3), np.uint8)
     img[..., 0], img[..., 1], img[..., 2] = 10, 100, 200
-    np.testing.assert_array_equal(T.invert(img, rng, p=1.0), 255 - img)
-    np.testing.assert_array_equal(T.invert(img, rng, p=0.0), img)
+    np.testing.assert_array_equal(augment.invert(img, rng, p=1.0), 255 - img)
+    np.testing.assert_array_equal(augment.invert(img, rng, p=0.0), img)
     flips = []
     for _ in range(2000):
-        out = T.invert(img, rng, p=0.2, per_channel=1.0)
+        out = augment.invert(img, rng, p=0.2, per_channel=1.0)
         f = out[0, 0] != img[0, 0]
         np.testing.assert_array_equal(out[..., f], 255 - img[..., f])
         np.testing.assert_array_equal(out[..., ~f], img[..., ~f])
@@ -255,7 +257,7 @@ def test_multiply_closed_form():
     ramp = np.tile(np.arange(256, dtype=np.uint8), (4, 1))[..., None].repeat(3, 2)
     for per_channel in (0.0, 1.0):
         for _ in range(30):
-            out = T.multiply(ramp, rng, (0.7, 1.4), per_channel).astype(int)
+            out = augment.multiply(ramp, rng, (0.7, 1.4), per_channel).astype(int)
             for c in range(3):
                 f = out[0, 100, c] / 100.0  # trunc(100 f) / 100, within 0.01 of f
                 assert 0.7 - 0.01 <= f <= 1.4
@@ -264,22 +266,22 @@ def test_multiply_closed_form():
                 assert np.all(np.abs(out[0, :, c] - expect) <= np.ceil(v * 0.01) + 1)
             if per_channel == 0.0:
                 assert np.all(out[..., 0] == out[..., 1]) and np.all(out[..., 1] == out[..., 2])
-    np.testing.assert_array_equal(T.multiply(_const(100), rng, (1.2, 1.2)), _const(120))
-    np.testing.assert_array_equal(T.multiply(_const(200), rng, (1.4, 1.4)), _const(255))
+    np.testing.assert_array_equal(augment.multiply(_const(100), rng, (1.2, 1.2)), _const(120))
+    np.testing.assert_array_equal(augment.multiply(_const(200), rng, (1.4, 1.4)), _const(255))
 
 
 def test_linear_contrast_around_the_centre():
     rng = np.random.default_rng(0)
-    c = T.CONTRAST_CENTER
+    c = augment.CONTRAST_CENTER
     for _ in range(20):  # the centre is a fixed point
-        np.testing.assert_array_equal(T.linear_contrast(_const(c), rng), _const(c))
-    lc = T.linear_contrast
+        np.testing.assert_array_equal(augment.linear_contrast(_const(c), rng), _const(c))
+    lc = augment.linear_contrast
     np.testing.assert_array_equal(lc(_const(c + 20), rng, (2.0, 2.0)), _const(c + 40))
     np.testing.assert_array_equal(lc(_const(c - 20), rng, (0.5, 0.5)), _const(c - 10))
-    np.testing.assert_array_equal(T.linear_contrast(_const(250), rng, (2.0, 2.0)), _const(255))
+    np.testing.assert_array_equal(augment.linear_contrast(_const(250), rng, (2.0, 2.0)), _const(255))
     ramp = np.arange(256, dtype=np.uint8)[None, :, None].repeat(3, 2)
     for _ in range(30):
-        out = T.linear_contrast(ramp, rng, (0.5, 2.0), 0.3).astype(int)
+        out = augment.linear_contrast(ramp, rng, (0.5, 2.0), 0.3).astype(int)
         d, d0 = out[0] - c, np.arange(256)[:, None] - c
         far = (np.abs(d0[:, 0]) > 10) & (out[0, :, 0] > 0) & (out[0, :, 0] < 255)
         ratio = d[far] / d0[far]
@@ -290,21 +292,21 @@ def test_coarse_dropout_cells_and_fraction():
     rng = np.random.default_rng(0)
     fracs = []
     for _ in range(20):
-        m = T.coarse_dropout_mask((480, 640), rng, p=0.1, size_percent=0.05)
+        m = augment.coarse_dropout_mask((480, 640), rng, p=0.1, size_percent=0.05)
         cells = m.reshape(24, 20, 32, 20)  # 0.05 * (480, 640) = 24 x 32 cells of 20 x 20 px
         assert np.all(cells == cells[:, :1, :, :1])  # whole cells drop
         fracs.append(m.mean())
     assert abs(np.mean(fracs) - 0.1) < 0.01
-    out = T.coarse_dropout(_const(200, (480, 640, 3)), rng)
+    out = augment.coarse_dropout(_const(200, (480, 640, 3)), rng)
     assert set(np.unique(out).tolist()) <= {0, 200}
     assert np.all((out == 0).all(-1) == (out == 0).any(-1))  # per_channel=False
-    assert T.coarse_dropout_mask((20, 20), rng, 1.0, 0.05).shape == (20, 20)  # min 3x3 cells
+    assert augment.coarse_dropout_mask((20, 20), rng, 1.0, 0.05).shape == (20, 20)  # min 3x3 cells
 
 
 def test_salt_and_pepper_fraction_and_values():
     rng = np.random.default_rng(0)
     img = _const(128, (200, 300, 3))
-    out = T.salt_and_pepper(img, rng, 0.05)
+    out = augment.salt_and_pepper(img, rng, 0.05)
     changed = (out != 128).any(-1)
     assert abs(changed.mean() - 0.05) < 0.005
     v = out[changed]
@@ -317,33 +319,33 @@ def test_blurs_keep_constants_and_mass():
     rng = np.random.default_rng(0)
     for k_angle in (0.0, 45.0, 200.0):
         for d in (-1.0, 0.0, 0.3):
-            k = T.motion_blur_kernel(5, k_angle, d)
+            k = augment.motion_blur_kernel(5, k_angle, d)
             assert k.shape == (5, 5) and k.min() >= 0 and math.isclose(k.sum(), 1.0, rel_tol=1e-5)
-    k = T.motion_blur_kernel(5, 0.0, 0.0)
+    k = augment.motion_blur_kernel(5, 0.0, 0.0)
     np.testing.assert_allclose(k[:, 2], 0.2, atol=1e-6)
     for _ in range(5):
-        np.testing.assert_array_equal(T.motion_blur(_const(77), rng), _const(77))
-        np.testing.assert_array_equal(T.gaussian_blur(_const(77), rng), _const(77))
+        np.testing.assert_array_equal(augment.motion_blur(_const(77), rng), _const(77))
+        np.testing.assert_array_equal(augment.gaussian_blur(_const(77), rng), _const(77))
     dot = np.zeros((31, 31, 3), np.uint8)
     dot[15, 15] = 255
-    out = T.gaussian_blur(dot, rng, (0.9, 0.9))
+    out = augment.gaussian_blur(dot, rng, (0.9, 0.9))
     assert out[15, 15, 0] < 255 and abs(int(out[..., 0].sum()) - 255) < 12
-    np.testing.assert_array_equal(T.gaussian_blur(dot, rng, (0.0, 0.0)), dot)
+    np.testing.assert_array_equal(augment.gaussian_blur(dot, rng, (0.0, 0.0)), dot)
 
 
 def test_color_augment_is_deterministic_per_rng_and_pure():
     img = (np.random.default_rng(3).random((60, 80, 3)) * 255).astype(np.uint8)
     before = img.copy()
-    a = T.color_augment(img, np.random.default_rng(42), p=1.0)
-    b = T.color_augment(img, np.random.default_rng(42), p=1.0)
+    a = augment.color_augment(img, np.random.default_rng(42), p=1.0)
+    b = augment.color_augment(img, np.random.default_rng(42), p=1.0)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(img, before)
     assert a.dtype == np.uint8 and a.shape == img.shape
-    np.testing.assert_array_equal(T.color_augment(img, np.random.default_rng(0), p=0.0), img)
-    changed = np.mean([not np.array_equal(T.color_augment(img, np.random.default_rng(s)), img)
+    np.testing.assert_array_equal(augment.color_augment(img, np.random.default_rng(0), p=0.0), img)
+    changed = np.mean([not np.array_equal(augment.color_augment(img, np.random.default_rng(s)), img)
                        for s in range(100)])
     assert 0.65 < changed < 0.95  # p = 0.8, and a sequence rarely leaves the image unchanged
-    gray = T.color_augment(img[..., 0], np.random.default_rng(1), p=1.0)
+    gray = augment.color_augment(img[..., 0], np.random.default_rng(1), p=1.0)
     assert gray.shape == img.shape[:2]
 
 
@@ -364,9 +366,9 @@ def _raw_sample():
             "im_id": 3, "gt_id": 1, "index": 7}
 
 
-@pytest.mark.parametrize("method", T.CROP_METHODS)
+@pytest.mark.parametrize("method", crops.CROP_METHODS)
 def test_train_transform_outputs(method):
-    tr = T.TrainTransform(method=method)
+    tr = transforms.TrainTransform.from_defaults(method=method)
     tr = pickle.loads(pickle.dumps(tr))
     e = _raw_sample()
     s = tr.random_map(e, np.random.default_rng(0))
@@ -379,9 +381,9 @@ def test_train_transform_outputs(method):
     assert s["obj_id"] == 5 and s["obj_id"].dtype == np.int32 and s["index"] == 7
     assert set(np.unique(s["mask"]).tolist()) <= {0, 1}
     # Every crop pixel maps back to the full-image pixel its code came from.
-    back = T.invert_affine(s["crop"].astype(np.float64))
+    back = crops.invert_affine(s["crop"].astype(np.float64))
     i, j = np.nonzero(s["codes"] >= 0)
-    src = T.apply_affine(back, np.stack([j, i], -1).astype(np.float64))
+    src = crops.apply_affine(back, np.stack([j, i], -1).astype(np.float64))
     c = s["codes"][i, j]
     assert np.mean(np.abs(c % 320 - src[:, 0]) <= 0.5 + 1e-3) > 0.99
     assert np.mean(np.abs(c // 320 - src[:, 1]) <= 0.5 + 1e-3) > 0.99
@@ -395,16 +397,16 @@ def test_train_transform_outputs(method):
 
 
 def test_eval_transform_is_the_padded_box():
-    ev = pickle.loads(pickle.dumps(T.EvalTransform()))
+    ev = pickle.loads(pickle.dumps(transforms.EvalTransform.from_defaults()))
     e = _raw_sample()
     s = ev.map(e)
-    np.testing.assert_allclose(s["bbox"], T.pad_box(e["bbox_visib"]))
-    a = T.crop_affine(T.pad_box(e["bbox_visib"]), 128)
+    np.testing.assert_allclose(s["bbox"], crops.pad_box(e["bbox_visib"]))
+    a = crops.crop_affine(crops.pad_box(e["bbox_visib"]), 128)
     np.testing.assert_allclose(s["crop"], a, rtol=1e-6)
     # The box centre is the crop centre.
-    np.testing.assert_allclose(T.apply_affine(a, s["bbox"][:2]), [63.5, 63.5], atol=1e-5)
+    np.testing.assert_allclose(crops.apply_affine(a, s["bbox"][:2]), [63.5, 63.5], atol=1e-5)
     no_labels = {k: v for k, v in e.items() if k not in ("code_map", "mask", "mask_visib")}
     s = ev.map(no_labels)
     assert "codes" not in s and "mask" not in s and s["image"].shape == (256, 256, 3)
     with pytest.raises(ValueError, match="even"):
-        T.EvalTransform(input_size=255)
+        transforms.EvalTransform.from_defaults(input_size=255)

@@ -7,6 +7,9 @@ Overrides are ``key=value`` strings (dotted keys); the value is parsed to the ty
 existing field (bools accept true/false/1/0, tuples take comma-separated items) and a key that
 does not exist is an error, never a silently added field.  A config file may also define
 ``sweep()`` yielding override dicts (used by ``zebrajax.sweep``).
+
+Each section (``net``, ``loss``, ``pnp``, ``synthetic``) is passed whole into the dataclass it
+configures, whose fields are exactly the section's keys; this file holds every default, once.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ def base() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.name = "zebrapose"  # a label for logs
     # ---- data
-    c.dataset = "lmo"  # BOP short name (zebrajax.bop.DATASETS): object ids, symmetric lists
+    c.dataset = "lmo"  # BOP short name (zebrajax.formats.bop.DATASETS): object ids, symmetric lists
     c.dataset_root = ""  # BOP dataset folder (holds models/, train_pbr/, ...)
     c.objects = (1,)  # obj ids; one network per object, trained in turn
     c.train_splits = ("train_real", "train_pbr")  # splits mixed in every batch
@@ -62,13 +65,18 @@ def base() -> ml_collections.ConfigDict:
     c.synthetic.val_images = 0  # validation images (split val_split), another seed
     c.synthetic.width = 640
     c.synthetic.height = 480
+    c.synthetic.K = ()  # 9 floats; () = LM-O's focal lengths scaled to the width, centred
     c.synthetic.min_objects = 3
     c.synthetic.max_objects = 6
     c.synthetic.min_size = 0.2  # object diameter in the image / min(width, height)
     c.synthetic.max_size = 0.55
-    c.synthetic.workers = 1
+    c.synthetic.spread = 0.15  # std of object centres around the image centre / image size
+    c.synthetic.workers = 1  # rendering processes (the images do not depend on it)
     c.synthetic.backgrounds = ""  # "" procedural only; a folder of images; or "skimage"
     c.synthetic.views = "sphere"  # "sphere" (uniform rotations) or "upper" (upright objects)
+    c.synthetic.rgb_format = "jpg"  # or "png"
+    c.synthetic.jpg_quality = 95
+    c.synthetic.images_per_scene = 1000  # images per BOP scene folder
     # ---- network
     c.net = ml_collections.ConfigDict()
     c.net.bits = 16  # code length d
@@ -88,13 +96,18 @@ def base() -> ml_collections.ConfigDict:
     c.loss.code_weight = 3.0  # alpha
     c.loss.masked_mean = False  # False: mean over all pixels, as the official code
     c.loss.mask_target = "visible"  # or "full"
-    # ---- pose solver (zebrajax.pnp.SolverConfig; evaluate --solver overrides the name)
+    # ---- pose solver (zebrajax.pose.pnp.SolverConfig; evaluate --solver overrides the name)
     c.pnp = ml_collections.ConfigDict()
     c.pnp.solver = "ransac_epnp"  # "ransac_epnp" (the paper's), "magsac" or "gc_ransac"
     c.pnp.threshold = 2.0  # reprojection inlier threshold (the paper: 2 px)
     c.pnp.threshold_units = "image"  # "image" px, or "output" cells (scaled by each ROI's crop)
-    c.pnp.iterations = 150
+    c.pnp.iterations = 150  # RANSAC iterations (USAC: maximum)
+    c.pnp.confidence = 0.99
+    c.pnp.min_points = 6  # fewer correspondences -> no pose
     c.pnp.refine = "lm"  # final fit on the inliers: "lm" (the paper's), "sqpnp" or "none"
+    # The USAC solvers' (magsac, gc_ransac) generator state; OpenCV's classic RANSAC
+    # (ransac_epnp) samples with its own fixed generator whatever the seed.
+    c.pnp.seed = 0
     # ---- optimisation
     c.optim = ml_collections.ConfigDict()
     c.optim.learning_rate = 2e-4  # Adam peak learning rate (the paper: fixed 2e-4)
@@ -111,39 +124,6 @@ def base() -> ml_collections.ConfigDict:
     c.checkpoint_every = 1000
     c.keep_checkpoints = 3
     c.distributed = False  # jax.distributed.initialize() for multi-host runs
-    return c
-
-
-def paper(dataset: str, objects) -> ml_collections.ConfigDict:
-    """The paper configs (``config_paper/*``): real + pbr batches, ``crop_resize``, 380k steps,
-    data under ``$ZEBRAJAX_BOP_ROOT/{dataset}`` (default ``bop/``).  Experiment files set the
-    dataset's batch split."""
-    c = base()
-    c.name = dataset
-    c.dataset = dataset
-    c.dataset_root = os.path.join(os.environ.get("ZEBRAJAX_BOP_ROOT", "bop"), dataset)
-    c.objects = tuple(objects)
-    c.train_splits = ("train_real", "train_pbr")
-    c.crop_method = "crop_resize"
-    c.num_steps = 380_000
-    c.num_workers = 8
-    return c
-
-
-def cpu_synthetic(name: str, dataset_root: str) -> ml_collections.ConfigDict:
-    """CPU-sized training on synthesized scenes: a width-16 net with one block per stage,
-    batch 16 of one pbr-style split, Adam 1e-3, frequent logs and checkpoints."""
-    c = base()
-    c.name = name
-    c.dataset_root = dataset_root
-    c.train_splits = ("train_pbr",)
-    c.split_batch = (16,)
-    c.net.base_width = 16
-    c.net.blocks = (1, 1, 1, 1)
-    c.optim.learning_rate = 1e-3
-    c.num_workers = 1
-    c.log_every = 25
-    c.checkpoint_every = 250
     return c
 
 
@@ -201,8 +181,9 @@ def _split(item: str) -> tuple[str, str]:
     return k.strip(), v
 
 
-def load_module(path: str):
-    """Import a config file by path (without touching sys.path)."""
+def import_file(path: str):
+    """Import a Python file by path (without touching sys.path): experiment files share presets
+    this way (``experiments/presets.py``)."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"config file not found: {path}")
@@ -211,6 +192,12 @@ def load_module(path: str):
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)
+    return module
+
+
+def load_module(path: str):
+    """Import a config file by path; it must define ``get_config(arg=None)``."""
+    module = import_file(path)
     if not hasattr(module, "get_config"):
         raise ValueError(f"{path}: a config file must define get_config(arg=None)")
     return module
@@ -272,7 +259,13 @@ def _overlay(node: ml_collections.ConfigDict, saved: dict, prefix: str) -> None:
 
 
 def validate(cfg: ml_collections.ConfigDict) -> None:
-    """Cross-field checks with messages that name the field."""
+    """Cross-field checks of the fields no dataclass owns, with messages that name the field.
+
+    A section's own values are checked where it is used, once: ``net`` by
+    ``zebrajax.model.network.NetConfig``, ``loss`` by ``zebrajax.model.losses.LossConfig``,
+    ``pnp`` by ``zebrajax.pose.pnp.SolverConfig``, ``synthetic`` by
+    ``zebrajax.rendering.synthesis.SynthConfig``, ``crop_method`` by ``zebrajax.data.crops``.
+    """
     if len(cfg.train_splits) != len(cfg.split_batch):
         raise ValueError(f"train_splits {cfg.train_splits} and split_batch {cfg.split_batch} "
                          "must have the same length")
@@ -280,10 +273,6 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
         raise ValueError(f"split_batch {cfg.split_batch} must be >= 0 and sum to >= 1")
     if cfg.input_size % 16:
         raise ValueError(f"input_size {cfg.input_size} must be a multiple of 16")
-    if cfg.crop_method not in ("crop_square_resize", "crop_resize"):
-        raise ValueError(f"crop_method must be crop_square_resize or crop_resize, got {cfg.crop_method!r}")
-    if cfg.net.radix != 2 and cfg.loss.hist_weighting:
-        raise ValueError("loss.hist_weighting needs net.radix = 2 (set loss.hist_weighting=False)")
     if not cfg.objects:
         raise ValueError("objects must list at least one obj id")
 

@@ -33,7 +33,10 @@ import sys
 import numpy as np
 
 from zebrajax import config as config_lib
-from zebrajax import pnp
+from zebrajax.evaluation import report, validation
+from zebrajax.model import checkpoint
+from zebrajax.pose import pnp
+from zebrajax.training import loop
 
 DEFAULT_SOLVERS = ("ransac_epnp",)
 SWEEP_FILE = "sweep.json"
@@ -130,8 +133,6 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
         bits_used=None, detections: str | None = None, train: bool = True,
         progress: bool = True) -> dict:
     """Train (resumably) and evaluate every point; write and return the collected results."""
-    from zebrajax import evaluate, train as train_lib
-
     points = load_sweep(path, arg, overrides)
     spec = eval_spec(path)
     solvers = tuple(solvers or spec["solvers"])
@@ -151,7 +152,7 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
             print(f"[sweep] point {i + 1}/{len(points)}: {p['name']} {p['overrides']}",
                   file=sys.stderr, flush=True)
         if train:
-            train_lib.train_and_evaluate(cfg, pdir, progress)
+            loop.train_all(cfg, pdir, validation.make_validator, progress)
         elif not _finished(cfg, pdir):
             print(f"[sweep] {p['name']}: not trained yet, skipped (--no-train)", file=sys.stderr)
             continue
@@ -164,7 +165,7 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
                     with open(res_path) as f:
                         res = json.load(f)
                 else:
-                    res = evaluate.run(cfg, pdir, detections, solver, ignore_bits=int(cfg.net.bits) - b,
+                    res = report.run(cfg, pdir, detections, solver, ignore_bits=int(cfg.net.bits) - b,
                                        out_dir=out, progress=progress,
                                        labels=first and b == int(cfg.net.bits))
                 if b == int(cfg.net.bits) and first:
@@ -183,8 +184,6 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
 
 
 def _finished(cfg, pdir: str) -> bool:
-    from zebrajax import checkpoint
-
     for obj_id in cfg.objects:
         mngr = checkpoint.manager(os.path.join(pdir, f"obj_{int(obj_id):06d}"))
         step = mngr.latest_step()

@@ -1,6 +1,6 @@
 """Tensor names shared with the official PyTorch ``BinaryCodeNet_Deeplab`` (pure NumPy).
 
-Every Flax variable of :class:`zebrajax.model.ZebraPoseNet` corresponds to one tensor of the
+Every Flax variable of :class:`zebrajax.model.network.ZebraPoseNet` corresponds to one tensor of the
 official state dict (``../shared/reference/official_state_dict.tsv``):
 
 - conv kernels: Flax (kh, kw, in, out) <-> PyTorch (out, in, kh, kw), i.e. ``transpose(3, 2, 0, 1)``;

@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 
-from zebrajax import meshes
+from zebrajax.surface import meshes
 
 DEMO_NAMES = {1: "lblock", 2: "mug", 3: "drill"}
 
@@ -76,7 +76,7 @@ def _rotated(tm, angle, axis):
 
 
 def demo_mesh(obj_id: int) -> meshes.Mesh:
-    """The demo object ``obj_id`` (1, 2 or 3) as a :class:`zebrajax.meshes.Mesh` in mm."""
+    """The demo object ``obj_id`` (1, 2 or 3) as a :class:`zebrajax.surface.meshes.Mesh` in mm."""
     import trimesh.creation as tc
 
     if obj_id == 1:  # an L-shaped block with a knob and a nose: no symmetry

@@ -1,7 +1,7 @@
 """BOP dataset I/O and the table of per-dataset facts.
 
 Everything is in millimetres, poses are model -> camera (p_cam = R p_model + t), K is the per-image
-``cam_K`` (see ``../shared/docs/bop-format.md``).  Readers never skip silently: a missing or
+``cam_K`` (the BOP format: ``scene_gt.json``, ``scene_camera.json``, ``scene_gt_info.json``).  Readers never skip silently: a missing or
 malformed file is a ``ValueError`` (``FileNotFoundError`` for missing files, which is one) that names
 the expected path.
 """
@@ -76,7 +76,7 @@ DATASETS: dict[str, DatasetInfo] = {
         symmetric_obj_ids=(10, 11), bop_symmetric_obj_ids=(10, 11),
         image_size=(640, 480),
         # LM-O has no real training split in BOP; the paper's "train_real" holds the LM real
-        # images of the 8 objects in BOP layout (zebrapose-reference.md §7.2).
+        # images of the 8 objects in BOP layout.
         train_splits=("train_pbr", "train_real"), test_split="test", names=_LMO_NAMES),
     "ycbv": DatasetInfo(
         "ycbv", tuple(range(1, 22)),
@@ -108,7 +108,7 @@ DATASETS: dict[str, DatasetInfo] = {
         "hb", tuple(range(1, 34)), symmetric_obj_ids=(10, 11, 14),
         bop_symmetric_obj_ids=(6, 10, 11, 12, 13, 14, 18, 24, 29),
         image_size=(640, 480), train_splits=("train_pbr",), test_split="test_primesense"),
-    # zebrajax's built-in demo objects (zebrajax.demo), for the quick start and tests.
+    # zebrajax's built-in demo objects (zebrajax.surface.demo), for the quick start and tests.
     "demo": DatasetInfo(
         "demo", (1, 2, 3), symmetric_obj_ids=(), bop_symmetric_obj_ids=(), image_size=(640, 480),
         train_splits=("train_pbr",), test_split="test",
@@ -228,15 +228,19 @@ def _field(entry: dict, name: str, where: str, path: str):
     return entry[name]
 
 
+def _keyed(path: str, key_name: str) -> list[tuple[int, object]]:
+    """(int key, entry) of a JSON object keyed by ids (``key_name`` names them in errors)."""
+    raw = load_json(path)
+    if not isinstance(raw, dict):
+        raise ValueError(f"{path}: expected a JSON object keyed by {key_name}")
+    return [(_int_key(key, path), entry) for key, entry in raw.items()]
+
+
 def load_models_info(path: str | os.PathLike) -> dict[int, ModelInfo]:
     """Read ``models_info.json``: obj_id -> :class:`ModelInfo`."""
     path = os.fspath(path)
-    raw = load_json(path)
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a JSON object keyed by obj_id")
     out = {}
-    for key, entry in raw.items():
-        obj_id = _int_key(key, path)
+    for obj_id, entry in _keyed(path, "obj_id"):
         where = f"object {obj_id}"
         diameter = float(_field(entry, "diameter", where, path))
         if not diameter > 0:
@@ -324,12 +328,8 @@ def load_camera(path: str | os.PathLike) -> dict:
 def load_scene_camera(path: str | os.PathLike) -> dict[int, Camera]:
     """Read ``scene_camera.json``: im_id -> :class:`Camera`."""
     path = os.fspath(path)
-    raw = load_json(path)
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a JSON object keyed by im_id")
     out = {}
-    for key, entry in raw.items():
-        im_id = _int_key(key, path)
+    for im_id, entry in _keyed(path, "im_id"):
         where = f"image {im_id}"
         K = _floats(_field(entry, "cam_K", where, path), 9, f"{where} cam_K", path).reshape(3, 3)
         R = entry.get("cam_R_w2c")
@@ -343,51 +343,43 @@ def load_scene_camera(path: str | os.PathLike) -> dict[int, Camera]:
     return out
 
 
-def load_scene_gt(path: str | os.PathLike) -> dict[int, list[GTInstance]]:
-    """Read ``scene_gt.json``: im_id -> list of :class:`GTInstance` (list index = gt_id)."""
+def _per_instance(path: str | os.PathLike, parse) -> dict[int, list]:
+    """A ``scene_gt``-style file (im_id -> list of instance entries) with every entry parsed by
+    ``parse(entry, where, path)``; errors name the file, the image and the instance."""
     path = os.fspath(path)
-    raw = load_json(path)
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a JSON object keyed by im_id")
     out = {}
-    for key, entries in raw.items():
-        im_id = _int_key(key, path)
+    for im_id, entries in _keyed(path, "im_id"):
         if not isinstance(entries, list):
             raise ValueError(f"{path}: image {im_id} must hold a list of instances")
-        insts = []
-        for gt_id, e in enumerate(entries):
-            where = f"image {im_id} gt {gt_id}"
-            R = _floats(_field(e, "cam_R_m2c", where, path), 9, f"{where} cam_R_m2c", path)
-            t = _floats(_field(e, "cam_t_m2c", where, path), 3, f"{where} cam_t_m2c", path)
-            insts.append(GTInstance(int(_field(e, "obj_id", where, path)), R.reshape(3, 3), t))
-        out[im_id] = insts
+        out[im_id] = [parse(e, f"image {im_id} gt {gt_id}", path) for gt_id, e in enumerate(entries)]
     return out
+
+
+def _gt_instance(e: dict, where: str, path: str) -> GTInstance:
+    R = _floats(_field(e, "cam_R_m2c", where, path), 9, f"{where} cam_R_m2c", path)
+    t = _floats(_field(e, "cam_t_m2c", where, path), 3, f"{where} cam_t_m2c", path)
+    return GTInstance(int(_field(e, "obj_id", where, path)), R.reshape(3, 3), t)
+
+
+def _gt_info(e: dict, where: str, path: str) -> GTInfo:
+    return GTInfo(
+        bbox_obj=_floats(_field(e, "bbox_obj", where, path), 4, f"{where} bbox_obj", path),
+        bbox_visib=_floats(_field(e, "bbox_visib", where, path), 4, f"{where} bbox_visib", path),
+        px_count_all=int(_field(e, "px_count_all", where, path)),
+        px_count_valid=int(e.get("px_count_valid", _field(e, "px_count_all", where, path))),
+        px_count_visib=int(_field(e, "px_count_visib", where, path)),
+        visib_fract=float(_field(e, "visib_fract", where, path)),
+    )
+
+
+def load_scene_gt(path: str | os.PathLike) -> dict[int, list[GTInstance]]:
+    """Read ``scene_gt.json``: im_id -> list of :class:`GTInstance` (list index = gt_id)."""
+    return _per_instance(path, _gt_instance)
 
 
 def load_scene_gt_info(path: str | os.PathLike) -> dict[int, list[GTInfo]]:
     """Read ``scene_gt_info.json``: im_id -> list of :class:`GTInfo` (same order as scene_gt)."""
-    path = os.fspath(path)
-    raw = load_json(path)
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a JSON object keyed by im_id")
-    out = {}
-    for key, entries in raw.items():
-        im_id = _int_key(key, path)
-        if not isinstance(entries, list):
-            raise ValueError(f"{path}: image {im_id} must hold a list of instances")
-        infos = []
-        for gt_id, e in enumerate(entries):
-            where = f"image {im_id} gt {gt_id}"
-            infos.append(GTInfo(
-                bbox_obj=_floats(_field(e, "bbox_obj", where, path), 4, f"{where} bbox_obj", path),
-                bbox_visib=_floats(_field(e, "bbox_visib", where, path), 4, f"{where} bbox_visib", path),
-                px_count_all=int(_field(e, "px_count_all", where, path)),
-                px_count_valid=int(e.get("px_count_valid", _field(e, "px_count_all", where, path))),
-                px_count_visib=int(_field(e, "px_count_visib", where, path)),
-                visib_fract=float(_field(e, "visib_fract", where, path)),
-            ))
-        out[im_id] = infos
-    return out
+    return _per_instance(path, _gt_info)
 
 
 def load_test_targets(path: str | os.PathLike) -> list[Target]:

@@ -19,8 +19,8 @@ there is no Python loop over groups):
 Differences from the official C++ tool (``Generate_Mesh_with_GT_Color.cpp``), on purpose:
 float sort keys instead of int-truncated squared distances, the least-cost move instead of "the
 points nearest to the other centre in absolute distance", one seeded NumPy generator instead of
-OpenCV's global RNG, and one k-means attempt instead of three.  See
-``../shared/docs/zebrapose-reference.md`` §2.3 and pitfall 8.
+OpenCV's global RNG, and one k-means attempt instead of three: the splits are balanced to within
+one vertex and reproducible from the seed alone.
 
 The 3D point of a code prefix (``centers_j``) is the mean of the vertices of its group, i.e. the
 paper's vertex-group centroid; coarse prefixes are therefore properly weighted by leaf size,
@@ -36,8 +36,8 @@ import time
 
 import numpy as np
 
-from zebrajax import codes as codes_lib
-from zebrajax import meshes
+from zebrajax.surface import codes as codes_lib
+from zebrajax.surface import meshes
 
 FORMAT_VERSION = 1
 DEFAULT_BITS = 16
@@ -149,7 +149,7 @@ def hierarchical_balanced_2means(
     if n < 2**bits:
         raise ValueError(
             f"{n} points cannot fill 2**{bits} = {2**bits} non-empty groups; "
-            "upsample the mesh first (zebrajax.meshes.upsample)"
+            "upsample the mesh first (zebrajax.surface.meshes.upsample)"
         )
     extent = float(np.ptp(points, axis=0).max()) if n else 0.0
     tol = 1e-9 * max(extent, 1.0)

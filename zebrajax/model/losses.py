@@ -1,6 +1,6 @@
 """The ZebraPose losses, pure and jit-friendly, with the EMA bit-error histogram as explicit state.
 
-Symbols (zebrapose-reference §6): z_0 the mask logit, z_j the code logits, g_j the target bits
+Symbols (the official loss code's): z_0 the mask logit, z_j the code logits, g_j the target bits
 (or digits), m the target mask (visible by default), M = 1[sigmoid(z_0) > 0.5] the hard predicted
 mask (no gradient).
 
@@ -25,20 +25,34 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from zebrajax import codes as codes_lib
+from zebrajax import config
+from zebrajax.surface import codes as codes_lib
 
 
 @dataclasses.dataclass(frozen=True)
 class LossConfig:
-    bits: int = 16
-    radix: int = 2
-    hist_weighting: bool = True
-    ema: float = 0.05  # lambda of the histogram EMA
-    sharpness: float = 3.0  # s: official 3 (paper 0.5)
-    center: float = 0.51  # c: official 0.51 (paper 0.5)
-    code_weight: float = 3.0  # alpha
-    masked_mean: bool = False  # False: official mean over all pixels
-    mask_target: str = "visible"  # "visible" (official default) or "full"
+    """The ``loss`` section of the config, whole, with the code's ``bits`` and ``radix``:
+    ``LossConfig(bits=cfg.net.bits, radix=cfg.net.radix, **cfg.loss)`` (the defaults, the
+    official ones, live in ``zebrajax.config.base()``)."""
+
+    bits: int
+    radix: int
+    hist_weighting: bool
+    ema: float  # lambda of the histogram EMA
+    sharpness: float  # s: official 3 (paper 0.5)
+    center: float  # c: official 0.51 (paper 0.5)
+    code_weight: float  # alpha
+    masked_mean: bool  # False: official mean over all pixels
+    mask_target: str  # "visible" (official default) or "full"
+
+    @classmethod
+    def from_config(cls, cfg) -> "LossConfig":
+        return cls(bits=int(cfg.net.bits), radix=int(cfg.net.radix), **cfg.loss)
+
+    @classmethod
+    def from_defaults(cls, **changes) -> "LossConfig":
+        """``config.base()``'s loss (and code length) with ``changes``."""
+        return cls(**{**cls.from_config(config.base()).__dict__, **changes})
 
     def __post_init__(self):
         codes_lib.num_digits(self.bits, self.radix)

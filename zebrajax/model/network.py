@@ -5,12 +5,11 @@ Input (B, S, S, 3) float32 (normalised RGB; S = 256 in the paper) -> logits at (
 (B, S/2, S/2, n_digits, radix) for radix > 2 (digit-major channels, as the official
 ``conv_1x1_4_code``).  Digit / bit 0 is the MSB, the coarsest split.
 
-The layer structure follows the official ``BinaryCodeNet_Deeplab`` exactly (zebrapose-reference
-§5): torchvision ResNet-34 stem, layer1, layer2; two new dilated stages (``layer4``: 6 blocks,
+The layer structure follows the official ``BinaryCodeNet_Deeplab`` exactly: torchvision ResNet-34 stem, layer1, layer2; two new dilated stages (``layer4``: 6 blocks,
 dilation 2; ``layer5``: 3 blocks, dilation 4; output stride 8); ASPP with four conv branches
 (1x1, 3x3 at dilations 6, 12, 18) and an image-pooling branch, fused by a 1x1 conv; decoder
 ``upsample_1`` (ConvTranspose 3x3/2 + 2 convs) -> concat x_64 -> ``upsample_2`` -> concat x_128
--> 1x1 head.  Module names mirror the official state-dict keys (see ``zebrajax.interop``), so
+-> 1x1 head.  Module names mirror the official state-dict keys (see ``zebrajax.model.interop``), so
 published weights map one to one.  ``base_width`` and ``blocks`` shrink it for CPU configs.
 
 BatchNorm: PyTorch's momentum 0.1 is Flax's ``momentum=0.9``; eps 1e-5.  New convs are initialised
@@ -26,9 +25,28 @@ from typing import Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from zebrajax import config
 
 # PyTorch's default conv init: kaiming_uniform(a=sqrt(5)) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
 torch_default_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+
+
+def normalize_images(images: jax.Array, bgr: bool = False) -> jax.Array:
+    """(B, S, S, 3) uint8 RGB -> float32 normalised with the ImageNet RGB statistics: the
+    network's input, in training and inference alike.
+
+    ``bgr=True`` reverses the channels first, reproducing the official input convention (BGR
+    pixels normalised with the RGB statistics), for networks trained by the official code.
+    """
+    x = images.astype(jnp.float32) / 255.0
+    if bgr:
+        x = x[..., ::-1]
+    return (x - IMAGENET_MEAN) / IMAGENET_STD
 
 
 def _torch_bias_init(fan_in: int):
@@ -126,17 +144,34 @@ class ASPP(nn.Module):
 
 @dataclasses.dataclass(frozen=True)
 class NetConfig:
-    """Network hyper-parameters (the defaults are the paper's)."""
+    """Network hyper-parameters: the ``net`` section of the config, whole (``NetConfig(**cfg.net)``;
+    the defaults, the paper's, live in ``zebrajax.config.base()``)."""
 
-    bits: int = 16  # code length d
-    radix: int = 2  # 2: one logit per bit; r > 2: r logits per digit (radix ablation)
-    base_width: int = 64  # stem/layer1 width; layer2 2x, layer4 4x, layer5 8x, ASPP/decoder 4x
-    blocks: tuple[int, int, int, int] = (3, 4, 6, 3)  # layer1, layer2, layer4, layer5
-    aspp_rates: tuple[int, int, int] = (6, 12, 18)
+    bits: int  # code length d
+    radix: int  # 2: one logit per bit; r > 2: r logits per digit (radix ablation)
+    base_width: int  # stem/layer1 width; layer2 2x, layer4 4x, layer5 8x, ASPP/decoder 4x
+    blocks: tuple[int, int, int, int]  # layer1, layer2, layer4, layer5
     # Width of the two upsampling blocks; 0 = 4 x base_width (the paper's 256).  They run at 1/4
     # and 1/2 of the input resolution and cost most of a small network's time, so CPU configs
     # narrow them; published weights always have the paper's width.
-    decoder_width: int = 0
+    decoder_width: int
+    aspp_rates: tuple[int, int, int]
+
+    def __post_init__(self):
+        object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
+        object.__setattr__(self, "aspp_rates", tuple(int(r) for r in self.aspp_rates))
+        if len(self.blocks) != 4:
+            raise ValueError(f"net.blocks must list 4 stages, got {self.blocks}")
+        self.num_digits  # noqa: B018  (raises for an impossible bits / radix pair)
+
+    @classmethod
+    def from_config(cls, cfg) -> "NetConfig":
+        return cls(**cfg.net)
+
+    @classmethod
+    def from_defaults(cls, **changes) -> "NetConfig":
+        """``config.base()``'s network (the paper's) with ``changes``."""
+        return cls(**{**config.base().net, **changes})
 
     @property
     def decoder_features(self) -> int:
@@ -153,7 +188,7 @@ class NetConfig:
 class ZebraPoseNet(nn.Module):
     """The encoder-decoder.  ``__call__(x, train)`` -> {"mask": logits, "codes": logits}."""
 
-    config: NetConfig = NetConfig()
+    config: NetConfig
     dtype: jnp.dtype = jnp.float32
 
     @nn.compact
@@ -201,10 +236,21 @@ class ZebraPoseNet(nn.Module):
         return {"mask": mask, "codes": codes.reshape(codes.shape[:-1] + (n, cfg.radix))}
 
 
+def make_net(cfg) -> ZebraPoseNet:
+    """The network of a config (its ``net`` section and compute ``dtype``)."""
+    return ZebraPoseNet(NetConfig.from_config(cfg), dtype=jnp.dtype(cfg.dtype))
+
+
 def init_variables(net: ZebraPoseNet, rng: jax.Array, input_size: int = 256):
     """{"params": ..., "batch_stats": ...} for a (1, S, S, 3) input."""
     x = jnp.zeros((1, input_size, input_size, 3), jnp.float32)
     return net.init(rng, x, train=False)
+
+
+def abstract_variables(net: ZebraPoseNet, input_size: int = 256):
+    """Shapes and dtypes (ShapeDtypeStructs) of :func:`init_variables`, without computing them:
+    what a checkpoint's ``variables`` are restored into."""
+    return jax.eval_shape(lambda k: init_variables(net, k, input_size), jax.random.key(0))
 
 
 def count_params(params) -> int:

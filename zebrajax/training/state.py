@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from zebrajax import losses, model
+from zebrajax.model import backbone, losses, network
 
 
 @flax.struct.dataclass
@@ -19,7 +19,20 @@ class TrainState:
     batch_stats: Any  # BatchNorm running statistics
     opt_state: Any
     hist: jax.Array  # (n_digits,) float32, the EMA bit-error histogram
-    rng: jax.Array  # (2,) uint32 key data (reserved for stochastic layers; carried for resume)
+
+    @property
+    def variables(self) -> dict:
+        """{"params", "batch_stats"}: the network, all that inference needs."""
+        return {"params": self.params, "batch_stats": self.batch_stats}
+
+    @property
+    def train_items(self) -> dict:
+        """The optimizer-side rest of the state (checkpointed apart from the variables)."""
+        return {"step": self.step, "opt_state": self.opt_state, "hist": self.hist}
+
+    @classmethod
+    def from_items(cls, variables: dict, train: dict) -> "TrainState":
+        return cls(params=variables["params"], batch_stats=variables["batch_stats"], **train)
 
 
 def learning_rate(cfg):
@@ -43,25 +56,6 @@ def make_optimizer(cfg) -> optax.GradientTransformation:
     return optax.adam(learning_rate(cfg), b1=cfg.optim.b1, b2=cfg.optim.b2, eps=cfg.optim.eps)
 
 
-def net_config(cfg) -> model.NetConfig:
-    return model.NetConfig(bits=cfg.net.bits, radix=cfg.net.radix, base_width=cfg.net.base_width,
-                           blocks=tuple(cfg.net.blocks),
-                           decoder_width=int(cfg.net.decoder_width),
-                           aspp_rates=tuple(cfg.net.aspp_rates))
-
-
-def loss_config(cfg) -> losses.LossConfig:
-    return losses.LossConfig(
-        bits=cfg.net.bits, radix=cfg.net.radix, hist_weighting=cfg.loss.hist_weighting,
-        ema=cfg.loss.ema, sharpness=cfg.loss.sharpness, center=cfg.loss.center,
-        code_weight=cfg.loss.code_weight, masked_mean=cfg.loss.masked_mean,
-        mask_target=cfg.loss.mask_target)
-
-
-def make_net(cfg) -> model.ZebraPoseNet:
-    return model.ZebraPoseNet(net_config(cfg), dtype=jnp.dtype(cfg.dtype))
-
-
 def abstract(cfg, tx: optax.GradientTransformation, sharding=None) -> TrainState:
     """Shapes and dtypes of the state (placed with ``sharding``), to restore a checkpoint into
     without initialising (and compiling) the network first."""
@@ -74,18 +68,15 @@ def create(cfg, rng: jax.Array, tx: optax.GradientTransformation,
     """A fresh state (call under jit to create it directly with the wanted shardings).
 
     With ``cfg.backbone_weights`` set (and ``load_backbone``), the stem, layer1 and layer2 are
-    replaced by those torchvision ResNet-34 weights (:func:`zebrajax.backbone.load_backbone`);
+    replaced by those torchvision ResNet-34 weights (:func:`zebrajax.model.backbone.load_backbone`);
     the file is read while tracing.  :func:`abstract` passes ``load_backbone=False``: shapes do
     not depend on it, and restoring a checkpoint must not need the weight file.
     """
-    rng_init, rng_loop = jax.random.split(rng)
-    variables = model.init_variables(make_net(cfg), rng_init, cfg.input_size)
+    rng_init, _ = jax.random.split(rng)  # (the second half seeded a field nothing read)
+    variables = network.init_variables(network.make_net(cfg), rng_init, cfg.input_size)
     if load_backbone and cfg.backbone_weights:
-        from zebrajax import backbone
-
         variables = backbone.load_backbone(variables, cfg.backbone_weights, cfg.net)
     params = variables["params"]
     return TrainState(step=jnp.zeros((), jnp.int32), params=params,
                       batch_stats=variables["batch_stats"], opt_state=tx.init(params),
-                      hist=losses.init_hist(loss_config(cfg)),
-                      rng=jax.random.key_data(rng_loop))
+                      hist=losses.init_hist(losses.LossConfig.from_config(cfg)))

@@ -1,8 +1,7 @@
 """PyTorch weight files, and the ImageNet ResNet-34 backbone (config ``backbone_weights``).
 
 The official code builds a torchvision ``resnet34``, loads ``resnet34-333f7ec4.pth`` into it and
-keeps its first six children: ``conv1``, ``bn1``, ReLU, max-pool, ``layer1`` and ``layer2``
-(zebrapose-reference §5.1).  :func:`load_backbone` does the same to a freshly initialised
+keeps its first six children: ``conv1``, ``bn1``, ReLU, max-pool, ``layer1`` and ``layer2``.  :func:`load_backbone` does the same to a freshly initialised
 zebrajax network: the torchvision tensors
 
     conv1.weight, bn1.*, layer1.{0..2}.*, layer2.{0..3}.*   (BN running stats included)
@@ -23,7 +22,7 @@ To use PyTorch-only weights on a machine without PyTorch, convert them once else
 
 Note the input convention: the ImageNet statistics are RGB.  Training from these weights with
 ``input_bgr = False`` (the zebrajax default) feeds them the channel order they were trained
-on; the official code fed BGR (zebrapose-reference pitfall 4).
+on; the official code fed BGR crops (OpenCV's order) normalised with those RGB statistics.
 """
 
 from __future__ import annotations
@@ -33,7 +32,7 @@ import re
 
 import numpy as np
 
-from zebrajax import interop
+from zebrajax.model import interop
 
 TORCH_SUFFIXES = (".pth", ".pt", ".ckpt", ".tar", ".bin")
 WRAPPER_KEYS = ("model_state_dict", "state_dict", "model")  # dicts that hold the state dict
@@ -228,7 +227,7 @@ def load_backbone(variables, path: str | os.PathLike, net_cfg):
     statistics) taken from torchvision ResNet-34 ImageNet weights in ``path``.
 
     Args:
-      variables: {"params", "batch_stats"} of :class:`zebrajax.model.ZebraPoseNet`.
+      variables: {"params", "batch_stats"} of :class:`zebrajax.model.network.ZebraPoseNet`.
       path: a torchvision ``resnet34`` state dict (``.pth`` via PyTorch, ``.safetensors`` or
         ``.npz``; see :func:`read_state_dict`).
       net_cfg: the network config (``net`` of the training config or a ``NetConfig``): needs

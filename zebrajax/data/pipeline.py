@@ -3,12 +3,12 @@
 Pieces, in the order data flows:
 
 1. :func:`index_split` -> :class:`SampleIndex`: every (image, GT instance) of one object in a
-   split with ``visib_fract > min_visib_fract`` (strict, as the reference, §4.1).
+   split with ``visib_fract > min_visib_fract`` (strict, as the official loader).
 2. :class:`BopSource`: grain ``RandomAccessDataSource`` over an index; element = the raw sample
    (full image, masks, code map, pose, K, bbox_visib).
 3. :func:`make_train_dataset`: a ``MapDataset`` whose element k is training batch k, mixing several
-   sources in a fixed number of rows per batch (e.g. 8 real + 24 pbr, §4.5), with
-   :class:`zebrajax.transforms.TrainTransform` applied to every row.  Infinite, and batch k is a
+   sources in a fixed number of rows per batch (e.g. 8 real + 24 pbr, the paper's LM-O batch), with
+   :class:`zebrajax.data.transforms.TrainTransform` applied to every row.  Infinite, and batch k is a
    pure function of (seed, k): see :class:`MixedBatchSampler` for the exact rule.
 4. :func:`make_train_iterator`: ``to_iter_dataset`` + optional ``mp_prefetch`` workers; its state is
    JSON-serialisable and restores to exactly the next batch.
@@ -24,8 +24,8 @@ from typing import Sequence
 import grain
 import numpy as np
 
-from zebrajax import bop, render
-from zebrajax.transforms import EvalTransform, TrainTransform
+from zebrajax.data.transforms import EvalTransform, TrainTransform
+from zebrajax.formats import bop, codemap
 
 # The number of batches of a training dataset: "infinite" (k never wraps in practice), and small
 # enough that k * batch_size stays far inside int64.
@@ -223,7 +223,7 @@ class BopSource:
                 raise FileNotFoundError(
                     f"code map not found: {path}; render it with `python -m zebrajax.render_labels "
                     f"--dataset-root {ix.root} --split {ix.split}`")
-            codes = render.read_code_map(path)
+            codes = codemap.read_code_map(path)
             if codes.shape != img.shape[:2]:
                 raise ValueError(f"{path}: code map shape {codes.shape} differs from the image's "
                                  f"{img.shape[:2]}")
@@ -369,7 +369,7 @@ def make_train_dataset(sources: list[BopSource], batch_sizes: list[int],
 
     Returns:
       ``grain.MapDataset`` of length :data:`TRAIN_LENGTH`; element k: dict of (B, ...) arrays
-      (keys of :func:`zebrajax.transforms.crop_sample`).
+      (keys of :func:`zebrajax.data.transforms.crop_sample`).
     """
     sampler = MixedBatchSampler(sources, batch_sizes, transform, seed)
     return grain.MapDataset.range(TRAIN_LENGTH).map(sampler)

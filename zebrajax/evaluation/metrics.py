@@ -1,7 +1,8 @@
 """Pose errors and scores, with the BOP toolkit's argument order (``pose_error.py``).
 
 Lengths in mm; ``t`` may be (3,) or (3, 1).  ``syms`` is a list of {"R": (3, 3), "t": (3, 1)}
-(:func:`zebrajax.bop.symmetry_transforms`).  Definitions: ``../shared/docs/bop-format.md`` §5-7.
+(:func:`zebrajax.formats.bop.symmetry_transforms`).  Definitions as in the BOP toolkit:
+ADD/ADI (Hinterstoisser 2012), MSSD/MSPD (BOP 2019, max over symmetries), VOC-style AUC.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@
 or argmax per digit for radix > 2), read each pixel's code, look its 3D point up in the
 encoding's prefix table, and map the output pixel back to the full image through the crop
 actually applied: the training label of output cell (u, v) is the code of the full-image pixel
-nearest to ``A^-1 (u, v)`` (``transforms.warp_labels``, nearest sampling), so the 2D point of the
+nearest to ``A^-1 (u, v)`` (``zebrajax.data.crops.warp_labels``, nearest sampling), so the 2D point of the
 cell is that pixel's centre, ``round(A^-1 (u, v))`` (OpenCV pixel centres; the official code's
 ``int(u w / 128 + x1)`` is the same idea with truncation).  Using the continuous ``A^-1 (u, v)``
 instead adds a structured +-0.5 px quantisation error: with the exact code map in place of the
@@ -38,11 +38,13 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from zebrajax import codes as codes_lib
+from zebrajax import config
+from zebrajax.surface import codes as codes_lib
 
 SOLVERS = ("ransac_epnp", "magsac", "gc_ransac")
 THRESHOLD_UNITS = ("image", "output")
@@ -51,27 +53,30 @@ REFINERS = ("lm", "sqpnp", "none")
 
 @dataclasses.dataclass(frozen=True)
 class SolverConfig:
-    name: str = "ransac_epnp"
-    threshold: float = 2.0  # reprojection inlier threshold, in ``threshold_units``
+    """The ``pnp`` section of the config, whole (``SolverConfig(**cfg.pnp)``, or
+    :func:`from_config`); the defaults live in ``zebrajax.config.base()``."""
+
+    solver: str  # one of SOLVERS
+    threshold: float  # reprojection inlier threshold, in ``threshold_units``
     # "image": full-image pixels (the paper's 2 px).  "output": output-map cells, converted per
     # ROI to image pixels by the crop's scale, so the threshold follows the correspondences'
     # noise, which grows with the ROI's size in the image (one cell = crop size / output size).
-    threshold_units: str = "image"
-    iterations: int = 150  # RANSAC iterations (USAC: maximum)
-    confidence: float = 0.99
-    min_points: int = 6  # fewer correspondences -> ok = False
+    threshold_units: str
+    iterations: int  # RANSAC iterations (USAC: maximum)
+    confidence: float
+    min_points: int  # fewer correspondences -> ok = False
     # The final fit on the inliers: "lm" (Levenberg-Marquardt on the image-space reprojection
     # error, the paper's), "sqpnp" (the global minimum of the object-space error, cv2 SQPnP:
     # unbiased in depth when the noise is in the 3D points, see the module doc) or "none".
-    refine: str = "lm"
+    refine: str
     # The USAC solvers' (magsac, gc_ransac) random generator state.  OpenCV's classic RANSAC
     # (ransac_epnp) samples with its own fixed generator whatever the seed (cv2.setRNGSeed
     # does not reach it): deterministic, but the seed does not change its poses.
-    seed: int = 0
+    seed: int
 
     def __post_init__(self):
-        if self.name not in SOLVERS:
-            raise ValueError(f"unknown PnP solver {self.name!r}; choose one of {SOLVERS}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"unknown PnP solver {self.solver!r}; choose one of {SOLVERS}")
         if self.threshold_units not in THRESHOLD_UNITS:
             raise ValueError(f"unknown threshold_units {self.threshold_units!r}; choose one of "
                              f"{THRESHOLD_UNITS}")
@@ -80,22 +85,27 @@ class SolverConfig:
         if self.refine not in REFINERS:
             raise ValueError(f"unknown refine {self.refine!r}; choose one of {REFINERS}")
 
+    @classmethod
+    def from_defaults(cls, **changes) -> "SolverConfig":
+        """``config.base()``'s solver (the paper's RANSAC/EPnP, 2 px) with ``changes``."""
+        return cls(**{**config.base().pnp, **changes})
 
-def from_config(cfg, name: str | None = None) -> SolverConfig:
-    """The solver of a config's ``pnp`` section (a ConfigDict or a dict); ``name`` replaces its
-    solver.  Saved configs get the section through :func:`zebrajax.config.restore` (the paper's
-    solver for checkpoints written before it existed)."""
-    p = cfg["pnp"]
-    return SolverConfig(name=name or p["solver"], threshold=float(p["threshold"]),
-                        threshold_units=p["threshold_units"], iterations=int(p["iterations"]),
-                        refine=p["refine"])
+
+def from_config(cfg, solver: str | None = None) -> SolverConfig:
+    """The solver of a config's ``pnp`` section (a ConfigDict or its saved dict); ``solver``
+    replaces its solver name.  Saved configs get the section through
+    :func:`zebrajax.config.restore` (the defaults for checkpoints written before it existed)."""
+    section = dict(cfg["pnp"])
+    if solver:
+        section["solver"] = solver
+    return SolverConfig(**section)
 
 
 FAIL_REASONS = ("", "too few correspondences", "solver found no pose", "solver error",
                 "non-finite pose")
 
 
-def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverConfig = SolverConfig(),
+def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverConfig,
                px_per_cell: float = 1.0):
     """PnP on the host.  Never raises.
 
@@ -107,8 +117,6 @@ def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverC
       (R (3, 3) float64, t (3,) float64 mm, inliers int, reason code int: 0 = ok, else an index
       into FAIL_REASONS).
     """
-    import cv2
-
     R_fail, t_fail = np.eye(3), np.zeros(3)
     pts3d = np.ascontiguousarray(pts3d, np.float64).reshape(-1, 3)
     pts2d = np.ascontiguousarray(pts2d, np.float64).reshape(-1, 2)
@@ -117,7 +125,7 @@ def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverC
     if len(pts3d) < max(cfg.min_points, 4):
         return R_fail, t_fail, 0, 1
     try:
-        if cfg.name == "ransac_epnp":
+        if cfg.solver == "ransac_epnp":
             ok, rvec, tvec, inliers = cv2.solvePnPRansac(
                 pts3d, pts2d, K, None, reprojectionError=threshold,
                 iterationsCount=cfg.iterations, confidence=cfg.confidence, flags=cv2.SOLVEPNP_EPNP)
@@ -128,7 +136,7 @@ def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverC
             p.confidence = cfg.confidence
             p.randomGeneratorState = cfg.seed
             p.sampler = cv2.SAMPLING_UNIFORM
-            if cfg.name == "magsac":
+            if cfg.solver == "magsac":
                 p.score = cv2.SCORE_METHOD_MAGSAC
                 p.loMethod = cv2.LOCAL_OPTIM_SIGMA
             else:
@@ -159,7 +167,7 @@ def solve_host(pts3d: np.ndarray, pts2d: np.ndarray, K: np.ndarray, cfg: SolverC
     return R, t, len(inl), 0
 
 
-def solve_pnp(pts3d, pts2d, valid, K, cfg: SolverConfig = SolverConfig(), px_per_cell=1.0):
+def solve_pnp(pts3d, pts2d, valid, K, cfg: SolverConfig, px_per_cell=1.0):
     """jit/vmap-compatible PnP: a ``jax.pure_callback`` with fixed output shapes.
 
     Args:

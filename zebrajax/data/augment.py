@@ -1,0 +1,209 @@
+"""The official colour augmentation (imgaug's sequence, rebuilt in NumPy/OpenCV).
+
+One small function per operation, each ``(H, W, C) uint8, rng -> (H, W, C) uint8`` with the rng
+as an argument (no global RNG); :func:`color_augment` runs them in the official order and
+probabilities (:data:`COLOR_STEPS`), with imgaug's uint8 semantics.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+# --------------------------------------------------------------------------------------------
+# Colour augmentation (imgaug semantics for uint8).
+# Each op: (H, W, C) uint8 in, (H, W, C) uint8 out, rng as an argument.
+# --------------------------------------------------------------------------------------------
+
+
+def _channel_values(rng: np.random.Generator, draw, per_channel: float, n: int) -> np.ndarray:
+    """imgaug's per_channel=q: with probability q one value per channel, else one for all.
+
+    ``draw(size)`` returns ``size`` samples.  Returns (n,) values.
+    """
+    if per_channel >= 1.0 or (per_channel > 0.0 and rng.random() < per_channel):
+        return np.asarray(draw(n))
+    return np.repeat(np.asarray(draw(1)), n)
+
+
+def _apply_tables(img: np.ndarray, tables: np.ndarray) -> np.ndarray:
+    """Per-channel lookup: ``tables`` (C, 256) float values, clipped to [0, 255] and truncated to
+    uint8 (imgaug's ``clip`` + ``astype``)."""
+    lut = np.clip(tables, 0, 255).astype(np.uint8)  # (C, 256)
+    out = np.empty_like(img)
+    for c in range(img.shape[2]):
+        out[:, :, c] = cv2.LUT(img[:, :, c], lut[c])
+    return out
+
+
+def _as_hwc(img: np.ndarray) -> np.ndarray:
+    img = np.asarray(img)
+    if img.dtype != np.uint8:
+        raise ValueError(f"colour augmentation needs a uint8 image, got {img.dtype}")
+    if img.ndim == 2:
+        return img[:, :, None]
+    if img.ndim != 3:
+        raise ValueError(f"expected an (H, W[, C]) image, got shape {img.shape}")
+    return img
+
+
+def salt_and_pepper(img: np.ndarray, rng: np.random.Generator, p: float = 0.05) -> np.ndarray:
+    """imgaug ``SaltAndPepper(p)``: each pixel with probability p becomes one grey value
+    ``255 * Beta(0.5, 0.5)`` (the same value in all channels; mostly near 0 or 255)."""
+    img = _as_hwc(img)
+    mask = rng.random(img.shape[:2]) < p
+    out = img.copy()
+    n = int(mask.sum())
+    if n:
+        values = np.clip(np.rint(255.0 * rng.beta(0.5, 0.5, size=n)), 0, 255).astype(np.uint8)
+        out[mask] = values[:, None]
+    return out
+
+
+def motion_blur_kernel(k: int, angle_deg: float, direction: float) -> np.ndarray:
+    """imgaug ``MotionBlur``'s kernel: a vertical line of k weights ``linspace((d + 1) / 2,
+    1 - (d + 1) / 2)``, rotated by ``angle_deg`` about the kernel centre (bilinear), normalised
+    to sum 1.  Returns (k, k) float32."""
+    dn = (direction + 1.0) / 2.0
+    m = np.zeros((k, k), np.float32)
+    m[:, k // 2] = np.linspace(dn, 1.0 - dn, num=k)
+    c = (k - 1) / 2.0
+    # The angle is drawn uniformly over the circle, so the rotation's sense does not matter.
+    rot = cv2.getRotationMatrix2D((c, c), angle_deg, 1.0)
+    m = cv2.warpAffine(m, rot, (k, k), flags=cv2.INTER_LINEAR, borderValue=0)
+    s = float(m.sum())
+    if not s > 0:  # only for k = 1 with direction +-1: fall back to the identity kernel
+        m = np.zeros((k, k), np.float32)
+        m[k // 2, k // 2] = 1.0
+        s = 1.0
+    return m / s
+
+
+def motion_blur(img: np.ndarray, rng: np.random.Generator, k: int = 5) -> np.ndarray:
+    """imgaug ``MotionBlur(k)``: angle ~ U[0, 360), direction ~ U[-1, 1]; a line-kernel
+    convolution (reflect-101 border)."""
+    img = _as_hwc(img)
+    kernel = motion_blur_kernel(k, rng.uniform(0.0, 360.0), rng.uniform(-1.0, 1.0))
+    out = cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT_101)
+    return out.reshape(img.shape)
+
+
+def coarse_dropout_mask(shape_hw: tuple[int, int], rng: np.random.Generator, p: float = 0.1,
+                        size_percent: float = 0.05, min_size: int = 3) -> np.ndarray:
+    """imgaug ``CoarseDropout``'s mask: a (max(int(H * size_percent), min_size),
+    max(int(W * size_percent), min_size)) grid of cells, each dropped with probability p,
+    upscaled to (H, W) by nearest neighbour.  Returns (H, W) bool, True = dropped."""
+    h, w = shape_hw
+    hs, ws = max(int(h * size_percent), min_size), max(int(w * size_percent), min_size)
+    cells = (rng.random((hs, ws)) < p).astype(np.uint8)
+    return cv2.resize(cells, (w, h), interpolation=cv2.INTER_NEAREST) > 0
+
+
+def coarse_dropout(img: np.ndarray, rng: np.random.Generator, p: float = 0.1,
+                   size_percent: float = 0.05) -> np.ndarray:
+    """imgaug ``CoarseDropout(p, size_percent)`` (per_channel=False): dropped cells become 0."""
+    img = _as_hwc(img)
+    out = img.copy()
+    out[coarse_dropout_mask(img.shape[:2], rng, p, size_percent)] = 0
+    return out
+
+
+def gaussian_blur(img: np.ndarray, rng: np.random.Generator, sigma=(0.0, 1.0)) -> np.ndarray:
+    """imgaug ``GaussianBlur(sigma)``: sigma ~ U[sigma) once per image; kernel side
+    max(int(3.3 sigma), 5) made odd; no-op below sigma 1e-3."""
+    img = _as_hwc(img)
+    s = rng.uniform(sigma[0], sigma[1])
+    if s < 1e-3:
+        return img.copy()
+    ksize = max(int(3.3 * s), 5)
+    ksize += 1 - ksize % 2
+    out = cv2.GaussianBlur(img, (ksize, ksize), sigmaX=s, sigmaY=s,
+                           borderType=cv2.BORDER_REFLECT_101)
+    return out.reshape(img.shape)
+
+
+def add(img: np.ndarray, rng: np.random.Generator, value=(-20, 20),
+        per_channel: float = 0.3) -> np.ndarray:
+    """imgaug ``Add(value, per_channel)``: an integer v ~ U{lo..hi} (inclusive) added, clipped."""
+    img = _as_hwc(img)
+    c = img.shape[2]
+    v = _channel_values(rng, lambda n: rng.integers(value[0], value[1] + 1, size=n),
+                        per_channel, c)
+    return _apply_tables(img, np.arange(256.0)[None, :] + v[:, None])
+
+
+def invert(img: np.ndarray, rng: np.random.Generator, p: float = 0.2,
+           per_channel: float = 1.0) -> np.ndarray:
+    """imgaug ``Invert(p, per_channel)``: v -> 255 - v, each channel (per_channel) or the whole
+    image decided with probability p."""
+    img = _as_hwc(img)
+    c = img.shape[2]
+    flip = _channel_values(rng, lambda n: rng.random(n) < p, per_channel, c)
+    if not flip.any():
+        return img.copy()
+    ramp = np.arange(256.0)
+    return _apply_tables(img, np.where(flip[:, None], 255.0 - ramp, ramp))
+
+
+def multiply(img: np.ndarray, rng: np.random.Generator, mul=(0.7, 1.4),
+             per_channel: float = 0.0) -> np.ndarray:
+    """imgaug ``Multiply(mul, per_channel)``: f ~ U[mul); v -> trunc(clip(v * f))."""
+    img = _as_hwc(img)
+    c = img.shape[2]
+    f = _channel_values(rng, lambda n: rng.uniform(mul[0], mul[1], size=n), per_channel, c)
+    return _apply_tables(img, np.arange(256.0)[None, :] * f[:, None])
+
+
+CONTRAST_CENTER = 127  # imgaug's LinearContrast centre for uint8: int(127.5)
+
+
+def linear_contrast(img: np.ndarray, rng: np.random.Generator, alpha=(0.5, 2.0),
+                    per_channel: float = 0.3) -> np.ndarray:
+    """imgaug ``ContrastNormalization``/``LinearContrast``: a ~ U[alpha);
+    v -> trunc(clip(127 + a * (v - 127)))."""
+    img = _as_hwc(img)
+    c = img.shape[2]
+    a = _channel_values(rng, lambda n: rng.uniform(alpha[0], alpha[1], size=n), per_channel, c)
+    ramp = np.arange(256.0)[None, :]
+    return _apply_tables(img, CONTRAST_CENTER + a[:, None] * (ramp - CONTRAST_CENTER))
+
+
+# (probability, op) in the official fixed order; ops take (img, rng).
+COLOR_STEPS = (
+    (0.3, lambda im, r: salt_and_pepper(im, r, 0.05)),
+    (0.2, lambda im, r: motion_blur(im, r, 5)),
+    (0.4, lambda im, r: coarse_dropout(im, r, 0.1, 0.05)),
+    (0.5, lambda im, r: gaussian_blur(im, r, (0.0, 1.0))),
+    (0.5, lambda im, r: add(im, r, (-20, 20), per_channel=0.3)),
+    (0.4, lambda im, r: invert(im, r, 0.2, per_channel=1.0)),
+    (0.5, lambda im, r: multiply(im, r, (0.7, 1.4), per_channel=0.8)),
+    (0.5, lambda im, r: multiply(im, r, (0.7, 1.4), per_channel=0.0)),
+    (0.5, lambda im, r: linear_contrast(im, r, (0.5, 2.0), per_channel=0.3)),
+)
+
+
+def color_augment(img_rgb_uint8: np.ndarray, rng: np.random.Generator,
+                  p: float = 0.8) -> np.ndarray:
+    """The reference's colour augmentation on the full image (before cropping).
+
+    With probability ``p`` the sequence of :data:`COLOR_STEPS` runs, each step with its own
+    probability, in the fixed order SaltAndPepper, MotionBlur, CoarseDropout, GaussianBlur, Add,
+    Invert, Multiply (per channel 0.8), Multiply, LinearContrast.
+
+    Args:
+      img_rgb_uint8: (H, W, C) uint8.
+      rng: the sample's generator.
+
+    Returns:
+      (H, W, C) uint8 (a new array; the input is not modified).
+    """
+    img = np.asarray(img_rgb_uint8)
+    shape = img.shape
+    out = _as_hwc(img)
+    if rng.random() >= p:
+        return img.copy()
+    for prob, op in COLOR_STEPS:
+        if rng.random() < prob:
+            out = op(out, rng)
+    return np.ascontiguousarray(out).reshape(shape)

@@ -1,0 +1,126 @@
+"""Evaluate every object of a config and write the results (the job behind
+``python -m zebrajax.evaluate``).
+
+For every object of the config: the test instances of ``test_split`` with visib_fract > 0.1, the
+boxes of the detection file (BOP'22 list or the legacy "scene/im" dict; the highest-scoring ones
+per image and object, as many as the object has instances there) or the ground-truth
+``bbox_visib``, poses from :mod:`zebrajax.predict`, matched greedily to the ground truth.  A missed
+or failed instance counts as an error of 10 m.
+
+Writes to ``{workdir}/eval_{split}/``: ``results.json`` (``mean`` with ``add_s_recall`` as a
+fraction, per object, the symmetric-object list used), ``results.csv``, the BOP results CSV
+``zebrajax_{dataset}-{split}.csv`` (failed estimates left out, real per-image times), timing per
+stage, per-bit error rates (where ground-truth code maps exist) and PNG pictures: pose overlays,
+predicted bit planes beside the ground truth, the per-bit error histogram.
+
+``--codes-from-labels`` replaces the network by the prerendered ground-truth code maps and
+visible masks (rendered on demand): the check of data and geometry to run before training.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import numpy as np
+
+from zebrajax.data import prepare
+from zebrajax.evaluation import detections, metrics, pictures, scoring
+from zebrajax.formats import bop
+from zebrajax.model.checkpoint import ENCODING_FILE
+from zebrajax.pose import pnp
+from zebrajax.pose import predictor as predictor_lib
+from zebrajax.rendering import labels as labels_lib
+from zebrajax.surface import folder
+
+METHOD = "zebrajax"
+
+
+def run(cfg, workdir: str, detections_path: str | None = None, solver: str | None = None,
+        codes_from_labels: bool = False, ignore_bits: int = 0, out_dir: str | None = None,
+        progress: bool = True, labels: bool = True, checkpoint: str = "auto") -> dict:
+    """Evaluate every object of ``cfg``; write and return the results.
+
+    ``labels``: render the test split's ground-truth code maps (resumable) for the per-bit error
+    rates and the bit-plane pictures; ``codes_from_labels`` needs them anyway.
+    ``checkpoint``: "auto" (the best by validation where training kept one, else the last),
+    "best" or "last" (:func:`zebrajax.pose.predictor.load`'s ``which``).
+    """
+    solver_cfg = pnp.from_config(cfg, solver)  # an unknown name is a ValueError there
+    split = cfg.test_split
+    out_dir = out_dir or os.path.join(workdir, f"eval_{split}" + ("_labels" if codes_from_labels else ""))
+    os.makedirs(out_dir, exist_ok=True)
+    dets = detections.load_detections(detections_path) if detections_path else None
+    labels_dir = None
+    if codes_from_labels:  # ground-truth code maps (and masks where missing)
+        models = folder.find_models(os.path.join(cfg.dataset_root, "models"))
+        folder.encode_folder({o: models[o] for o in cfg.objects}, prepare.codes_dir(cfg),
+                             bits=cfg.net.bits, seed=cfg.seed, progress=progress)
+        labels_lib.run(cfg.dataset_root, split, prepare.codes_dir(cfg),
+                          prepare.labels_dir(cfg, split), objects=set(cfg.objects), progress=progress)
+    elif labels:
+        # Ground truth in the trained models' own codes, kept with the results (the dataset may
+        # hold other encodings, or be read-only apart from its masks).
+        codes = os.path.join(out_dir, "codes")
+        os.makedirs(codes, exist_ok=True)
+        for obj_id in cfg.objects:
+            src = os.path.join(workdir, f"obj_{obj_id:06d}", ENCODING_FILE)
+            if os.path.isfile(src):
+                shutil.copyfile(src, os.path.join(codes, f"obj_{obj_id:06d}.npz"))
+        labels_dir = os.path.join(out_dir, f"{split}_codes")
+        labels_lib.run(cfg.dataset_root, split, codes, labels_dir, objects=set(cfg.objects),
+                          progress=progress)
+    per_obj, rows = {}, []
+    for obj_id in cfg.objects:
+        pred = None if codes_from_labels else predictor_lib.load(
+            os.path.join(workdir, f"obj_{obj_id:06d}"), which=checkpoint)
+        r = scoring.evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver_cfg, codes_from_labels,
+                            ignore_bits, progress=progress, labels_dir=labels_dir)
+        if pred is not None:
+            r["summary"]["checkpoint"] = {k: pred.checkpoint[k] for k in ("which", "step")}
+        per_obj[str(obj_id)] = r["summary"]
+        rows += r["bop_rows"]
+        with open(os.path.join(out_dir, f"instances_obj{int(obj_id):06d}.json"), "w") as f:
+            json.dump(r["instances"], f, indent=1)
+    keys = ("add_s_recall", "auc_add_s", "auc_add_s_or_add", "ar_mssd", "ar_mspd")
+    mean = {k: float(np.nanmean([v[k] for v in per_obj.values()])) for k in keys}
+    mean["instances"] = int(sum(v["instances"] for v in per_obj.values()))
+    ds = bop.DATASETS.get(cfg.dataset)
+    result = {"dataset": cfg.dataset, "split": split, "solver": solver_cfg.solver,
+              "pnp": {"threshold": solver_cfg.threshold,
+                      "threshold_units": solver_cfg.threshold_units,
+                      "iterations": solver_cfg.iterations, "refine": solver_cfg.refine},
+              "detections": detections_path or "ground-truth bbox_visib",
+              "codes_from_labels": codes_from_labels, "ignore_bits": ignore_bits,
+              "symmetric_obj_ids": list(ds.symmetric_obj_ids) if ds else [],
+              "symmetric_list": "ZebraPose paper (zebrajax.formats.bop.DATASETS[...].symmetric_obj_ids)",
+              "mean": mean, "objects": per_obj}
+    with open(os.path.join(out_dir, "results.json"), "w") as f:
+        json.dump(result, f, indent=1)
+    with open(os.path.join(out_dir, "results.csv"), "w") as f:
+        f.write("obj_id,instances," + ",".join(keys) + ",failed\n")
+        for o, v in per_obj.items():
+            f.write(f"{o},{v['instances']}," + ",".join(f"{v[k]:.4f}" for k in keys) + f",{v['failed']}\n")
+        f.write("mean," + str(mean["instances"]) + "," + ",".join(f"{mean[k]:.4f}" for k in keys) + ",\n")
+    metrics.write_bop_csv(os.path.join(out_dir, f"{METHOD}_{cfg.dataset}-{split}.csv"), rows)
+    rates = [v["per_bit_error"] for v in per_obj.values() if v["per_bit_error"]]
+    if rates:
+        pictures.write_png(os.path.join(out_dir, "pictures", "per_bit_error.png"),
+                   pictures.histogram_picture(np.mean(np.array(rates), 0)))
+    return result
+
+
+def format_table(result: dict) -> str:
+    lines = ["| obj | instances | ADD(-S) recall | AUC ADD-S | AUC ADD(-S) | failed | checkpoint |",
+             "|---|---|---|---|---|---|---|"]
+    for o, v in result["objects"].items():
+        ck = v.get("checkpoint")
+        ck = f"{ck['which']} (step {ck['step']})" if ck else "-"
+        lines.append(f"| {o} | {v['instances']} | {100 * v['add_s_recall']:.1f} | "
+                     f"{100 * v['auc_add_s']:.1f} | {100 * v['auc_add_s_or_add']:.1f} | {v['failed']} "
+                     f"| {ck} |")
+    m = result["mean"]
+    lines.append(f"| mean | {m['instances']} | {100 * m['add_s_recall']:.1f} | {100 * m['auc_add_s']:.1f} | "
+                 f"{100 * m['auc_add_s_or_add']:.1f} | | |")
+    return "\n".join(lines)

@@ -1,0 +1,255 @@
+"""The evaluation of one object on a BOP split: instances, boxes, poses, matching, scores.
+
+For every image of ``cfg.test_split`` showing the object with visib_fract >
+``cfg.test_min_visib_fract``: the boxes (the highest-scoring detections of the object, as many
+as it has instances there, or the ground-truth ``bbox_visib``), poses from a
+:class:`zebrajax.pose.predictor.Predictor`, matched greedily to the ground truth.  A missed or
+failed instance counts as an error of 10 m (``metrics.FAILED_ERROR_MM``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from zebrajax.data import crops, prepare
+from zebrajax.evaluation import label_net, metrics, pictures
+from zebrajax.formats import bop, codemap
+from zebrajax.pose import pnp
+from zebrajax.pose.predictor import Predictor
+from zebrajax.surface import codes as codes_lib
+from zebrajax.surface import encoding as encoding_lib
+from zebrajax.surface import meshes
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectFacts:
+    """What scoring needs to know of an object: its diameter, symmetry and model points."""
+
+    obj_id: int
+    diameter: float
+    symmetric: bool  # ADD-S (the dataset's symmetric list) instead of ADD
+    syms: np.ndarray  # (n, 4, 4) symmetry transforms, for MSSD / MSPD
+    points: np.ndarray  # (N, 3) model vertices, mm
+
+
+@dataclasses.dataclass
+class ImageWork:
+    """One test image showing the object: its instances (gt_id, GTInstance, GTInfo)."""
+
+    scene_id: int
+    scene_dir: str
+    im_id: int
+    instances: list
+    camera: bop.Camera
+
+
+def object_facts(cfg, obj_id: int) -> ObjectFacts:
+    root = cfg.dataset_root
+    info = bop.load_models_info(os.path.join(root, "models", "models_info.json"))
+    if obj_id not in info:
+        raise ValueError(f"{root}/models/models_info.json has no obj {obj_id}")
+    ds = bop.DATASETS.get(cfg.dataset)
+    pts = meshes.load_mesh(bop.model_path(os.path.join(root, "models"), obj_id)).vertices
+    return ObjectFacts(obj_id, info[obj_id].diameter, bool(ds and ds.is_symmetric(obj_id)),
+                       bop.symmetry_transforms(info[obj_id]), pts)
+
+
+def test_images(cfg, obj_id: int, max_images: int | None = None) -> list[ImageWork]:
+    """The images of ``cfg.test_split`` with instances of the object above the visibility
+    threshold, in scene and image order (the first ``max_images`` of them)."""
+    root, split = cfg.dataset_root, cfg.test_split
+    todo = []
+    for scene_id in bop.list_scenes(root, split):
+        sdir = bop.scene_dir(root, split, scene_id)
+        gts = bop.load_scene_gt(os.path.join(sdir, "scene_gt.json"))
+        infos = bop.load_scene_gt_info(os.path.join(sdir, "scene_gt_info.json"))
+        cams = bop.load_scene_camera(os.path.join(sdir, "scene_camera.json"))
+        for im_id in sorted(gts):
+            inst = [(g_id, g, infos[im_id][g_id]) for g_id, g in enumerate(gts[im_id])
+                    if g.obj_id == obj_id and infos[im_id][g_id].visib_fract > cfg.test_min_visib_fract]
+            if inst:
+                todo.append(ImageWork(scene_id, sdir, im_id, inst, cams[im_id]))
+    return todo[:max_images] if max_images is not None else todo
+
+
+def boxes_for(work: ImageWork, obj_id: int, detections) -> tuple[list, list]:
+    """(boxes, scores): the best detections of the object in the image (at most one per
+    instance), or the ground-truth visible boxes with score 1 without detections."""
+    if detections is None:
+        return [i.bbox_visib for _, _, i in work.instances], [1.0] * len(work.instances)
+    dets = sorted([d for d in detections.get((work.scene_id, work.im_id), []) if d[0] == obj_id],
+                  key=lambda d: -d[2])[: len(work.instances)]
+    return [d[1] for d in dets], [d[2] for d in dets]
+
+
+def gt_code_map(work: ImageWork, labels_dir: str, shape) -> np.ndarray:
+    """The image's ground-truth code map of the object's instances inside their visible masks
+    (-1 elsewhere)."""
+    gt_map = np.full(shape, -1, np.int32)
+    for g_id, _, _ in work.instances:
+        c = codemap.read_code_map(os.path.join(labels_dir, f"{work.scene_id:06d}",
+                                               f"{work.im_id:06d}_{g_id:06d}.png"))
+        mv = bop.load_mask(bop.mask_path(work.scene_dir, work.im_id, g_id, True))
+        gt_map = np.where(mv & (c >= 0), c, gt_map)
+    return gt_map
+
+
+def bit_errors(outputs, gt_map: np.ndarray, bits: int, radix: int):
+    """Per ROI: (ground-truth code crop, predicted codes, (bits,) wrong-bit counts, pixels)
+    inside the ground-truth visible mask."""
+    m_log, c_log, affines = outputs
+    for k in range(len(affines)):
+        g = crops.warp_labels(gt_map, affines[k], c_log.shape[1], fill=-1)
+        sel = g >= 0
+        wrong = np.zeros(bits)
+        if sel.any():
+            pb = codes_lib.codes_to_bits(codes_lib.logits_to_codes(c_log[k][sel], radix), bits)
+            gb = codes_lib.codes_to_bits(g[sel].astype(np.uint32), bits)
+            wrong = (pb != gb).sum(0)
+        pc = codes_lib.logits_to_codes(c_log[k], radix).astype(np.int64)
+        yield g, np.where(m_log[k] > 0, pc, -1), wrong, int(sel.sum())
+
+
+def by_score(poses) -> list:
+    """The poses, highest score first (the order of matching and of the BOP rows)."""
+    return [poses[k] for k in np.argsort([-p.score for p in poses])] if poses else []
+
+
+def match(poses, work: ImageWork, facts: ObjectFacts) -> dict:
+    """Greedy matching: estimates by score, each to the unmatched instance of lowest ADD(-S).
+    Returns {gt_id: pose} of the matched instances, in matching order."""
+    matched = {}
+    free = {g_id: g for g_id, g, _ in work.instances}
+    for p in by_score(poses):
+        if not p.ok or not free:
+            continue
+        cand = {g_id: metrics.add_s(p.R, p.t, g.R, g.t, facts.points, facts.symmetric)
+                for g_id, g in free.items()}
+        g_id = min(cand, key=cand.get)
+        free.pop(g_id)
+        matched[g_id] = p
+    return matched
+
+
+def instance_row(work: ImageWork, g_id: int, g, info, pose, facts: ObjectFacts,
+                 image_width: int) -> dict:
+    """The errors of one ground-truth instance (a failed one counts 10 m)."""
+    row = {"scene_id": work.scene_id, "im_id": work.im_id, "gt_id": g_id,
+           "visib_fract": info.visib_fract, "ok": pose is not None}
+    if pose is None:
+        row.update(add_s=metrics.FAILED_ERROR_MM, add=metrics.FAILED_ERROR_MM,
+                   adi=metrics.FAILED_ERROR_MM)
+        return row
+    pts, K = facts.points, work.camera.K
+    row.update(add_s=metrics.add_s(pose.R, pose.t, g.R, g.t, pts, facts.symmetric),
+               add=metrics.add(pose.R, pose.t, g.R, g.t, pts),
+               adi=metrics.adi(pose.R, pose.t, g.R, g.t, pts))
+    row["mssd"] = metrics.mssd(pose.R, pose.t, g.R, g.t, pts, facts.syms)
+    # BOP normalises MSPD to a 640 px wide image.
+    row["mspd"] = metrics.mspd(pose.R, pose.t, g.R, g.t, K, pts, facts.syms) * 640.0 / image_width
+    row["re_deg"] = metrics.re(pose.R, g.R)
+    row["te_mm"] = metrics.te(pose.t, g.t)
+    return row
+
+
+def summarize(results: list[dict], facts: ObjectFacts, bit_err, bit_cnt: int,
+              t_stage: dict) -> dict:
+    """The object's scores over its instance rows."""
+    add_s = np.array([r["add_s"] for r in results])
+    adi_e = np.array([r["adi"] for r in results])
+    th = metrics.bop_thresholds()
+    mssd = np.array([r.get("mssd", np.inf) for r in results])
+    mspd = np.array([r.get("mspd", np.inf) for r in results])
+    n = len(results)
+    return {
+        "obj_id": facts.obj_id, "instances": n, "symmetric": facts.symmetric,
+        "add_s_recall": metrics.recall(add_s, facts.diameter),
+        "auc_add_s": metrics.vocap_auc(adi_e / 1000.0),
+        "auc_add_s_or_add": metrics.vocap_auc(add_s / 1000.0),
+        "ar_mssd": float(np.mean([np.mean(mssd < t * facts.diameter) for t in th["mssd"]]))
+        if n else float("nan"),
+        "ar_mspd": float(np.mean([np.mean(mspd < t) for t in th["mspd"]])) if n else float("nan"),
+        "failed": int(sum(not r["ok"] for r in results)),
+        "diameter_mm": facts.diameter,
+        "per_bit_error": (bit_err / bit_cnt).tolist() if bit_cnt else None,
+        "timing": {k: (v / max(t_stage["images"], 1) if k != "images" else v)
+                   for k, v in t_stage.items()},
+    }
+
+
+def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=None,
+                    solver: str | pnp.SolverConfig | None = None, codes_from_labels: bool = False,
+                    ignore_bits: int = 0, pictures_max: int = 4, progress: bool = True,
+                    labels_dir: str | None = None, use_labels: bool = True,
+                    max_images: int | None = None) -> dict:
+    """Evaluate one object on ``cfg.test_split``; returns {"summary", "instances", "bop_rows"}.
+
+    ``solver``: a :class:`zebrajax.pose.pnp.SolverConfig`, a solver name (with the rest of
+    ``cfg.pnp``), or None for ``cfg.pnp`` as it is.  ``use_labels=False`` skips the ground-truth
+    code maps (no per-bit errors or bit pictures); ``max_images`` scores only the first images
+    that show the object (validation in training); ``pictures_max`` pictures are written to
+    ``{out_dir}/pictures``.
+    """
+    if not isinstance(solver, pnp.SolverConfig):
+        solver = pnp.from_config(cfg, solver)
+    facts = object_facts(cfg, obj_id)
+    labels = labels_dir or prepare.labels_dir(cfg, cfg.test_split)
+    have_labels = use_labels and os.path.isdir(labels)
+    enc = predictor.encoding if predictor is not None else encoding_lib.load(
+        os.path.join(prepare.codes_dir(cfg), f"obj_{obj_id:06d}.npz"))
+    bits = enc.bits
+    results, bop_rows, bit_err, bit_cnt = [], [], np.zeros(bits), 0
+    t_stage = {"crop_network_s": 0.0, "postprocess_pnp_s": 0.0, "images": 0}
+    pics = 0
+    todo = test_images(cfg, obj_id, max_images)
+    if codes_from_labels:  # the stand-in network gives binary logits, whatever net.radix is
+        label_cfg = cfg.to_dict()
+        label_cfg["net"]["radix"] = 2
+    for work in tqdm(todo, desc=f"eval obj {obj_id}", unit="img", disable=not progress,
+                     file=sys.stderr):
+        image = bop.load_image(bop.image_path(work.scene_dir, work.im_id))
+        boxes, scores = boxes_for(work, obj_id, detections)
+        gt_map = gt_code_map(work, labels, image.shape[:2]) if (
+            codes_from_labels or have_labels) else None
+        pred = predictor
+        if codes_from_labels:
+            pred = Predictor(label_net.label_apply_fn(gt_map, bits), enc, label_cfg, obj_id=obj_id)
+        t0 = time.perf_counter()
+        timings: dict = {}
+        poses = pred.predict(image, work.camera.K, boxes, scores, solver=solver,
+                             ignore_bits=ignore_bits, timings=timings) if boxes else []
+        t_img = time.perf_counter() - t0
+        for k in ("crop_network_s", "postprocess_pnp_s"):
+            t_stage[k] += timings.get(k, 0.0)
+        t_stage["images"] += 1
+        stem = os.path.join(out_dir, "pictures", f"obj{obj_id:06d}_{work.scene_id}_{work.im_id}")
+        if gt_map is not None and boxes and not codes_from_labels and "outputs" in timings:
+            for g, pc, wrong, n in bit_errors(timings["outputs"], gt_map, bits, pred.radix):
+                bit_err += wrong
+                bit_cnt += n
+                if pics < pictures_max:
+                    pictures.write_png(stem + "_bits.png", np.repeat(
+                        pictures.bit_planes_picture(pc, g, bits)[..., None], 3, 2))
+        for p in by_score(poses):
+            if p.ok:
+                bop_rows.append({"scene_id": work.scene_id, "im_id": work.im_id, "obj_id": obj_id,
+                                 "score": p.score, "R": p.R, "t": p.t, "time": t_img})
+        matched = match(poses, work, facts)
+        if pics < pictures_max:
+            gts = {g_id: g for g_id, g, _ in work.instances}
+            for g_id, p in matched.items():
+                g = gts[g_id]
+                pictures.write_png(stem + "_pose.png", pictures.overlay(
+                    image, work.camera.K, (p.R, p.t), (g.R, g.t), facts.points))
+        pics += 1
+        for g_id, g, i in work.instances:
+            results.append(instance_row(work, g_id, g, i, matched.get(g_id), facts,
+                                        image.shape[1]))
+    summary = summarize(results, facts, bit_err, bit_cnt, t_stage)
+    return {"summary": summary, "instances": results, "bop_rows": bop_rows}

@@ -1,0 +1,260 @@
+"""Prerender the training labels of a BOP split (the job behind ``python -m zebrajax.render_labels``).
+
+For every (image, GT instance) of the split whose object has a surface encoding:
+
+- the object's code map, ``{out}/{scene_id:06d}/{im_id:06d}_{gt_id:06d}.png`` (BOP mask naming;
+  format: :func:`zebrajax.formats.codemap.write_code_map`, background distinct from code 0), rendered alone
+  (amodal) from the encoding's upsampled mesh with OpenCV pixel centres;
+- ``mask/`` and ``mask_visib/`` of every instance of the image, where the dataset lacks them (the
+  BOP toolkit's convention; occlusion by the other annotated objects).
+
+Defaults: encodings from ``{root}/zebrajax_codes`` (``python -m zebrajax.encode --models
+{root}/models --out {root}/zebrajax_codes``), labels to ``{root}/{split}_codes``.  The run is
+resumable (images whose files all exist are skipped; files are written atomically) and records the
+encodings it used in ``{out}/encodings.json``; a later run with different encodings is an error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import multiprocessing
+import os
+import sys
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from zebrajax.formats import bop, codemap
+from zebrajax.rendering.annotate import SceneAnnotator
+from zebrajax.rendering.renderer import Renderer
+from zebrajax.surface import encoding, meshes
+from zebrajax.surface.folder import output_path
+
+_WORKER: dict = {}  # per worker process: renderers and loaded models (see _init_worker)
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageTask:
+    """One image to label (picklable, sent to a worker)."""
+
+    scene_dir: str
+    out_dir: str  # code maps of this scene
+    im_id: int
+    size: tuple[int, int]  # (width, height)
+    K: tuple  # 9 floats
+    instances: tuple  # (gt_id, obj_id, R 9 floats, t 3 floats)
+    code_gt_ids: tuple  # gt ids that get a code map
+    need_masks: bool
+
+
+def _sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _code_path(task: ImageTask, gt_id: int) -> str:
+    return os.path.join(task.out_dir, f"{task.im_id:06d}_{gt_id:06d}.png")
+
+
+def _outputs(task: ImageTask) -> list[str]:
+    paths = [_code_path(task, g) for g in task.code_gt_ids]
+    if task.need_masks:
+        for gt_id, *_ in task.instances:
+            paths.append(bop.mask_path(task.scene_dir, task.im_id, gt_id, visib=False))
+            paths.append(bop.mask_path(task.scene_dir, task.im_id, gt_id, visib=True))
+    return paths
+
+
+def _init_worker(models_dir: str, encodings: dict[int, str], backend: str | None) -> None:
+    _WORKER.clear()
+    _WORKER.update(models_dir=models_dir, encodings=encodings, backend=backend,
+                   code_renderers={}, annotators={}, meshes={}, codes={})
+
+
+def _code_renderer(size):
+    r = _WORKER["code_renderers"].get(size)
+    if r is None:
+        r = Renderer(*size, backend=_WORKER["backend"], pixel_center="opencv")
+        _WORKER["code_renderers"][size] = r
+    return r
+
+
+def _annotator(size):
+    a = _WORKER["annotators"].get(size)
+    if a is None:
+        a = SceneAnnotator(*size, backend=_WORKER["backend"])
+        _WORKER["annotators"][size] = a
+    return a
+
+
+def _mesh(obj_id: int):
+    m = _WORKER["meshes"].get(obj_id)
+    if m is None:
+        m = meshes.load_mesh(bop.model_path(_WORKER["models_dir"], obj_id))
+        _WORKER["meshes"][obj_id] = m
+    return m
+
+
+def render_image(task: ImageTask) -> int:
+    """Render the missing label files of one image; returns the number of files written."""
+    K = np.asarray(task.K, np.float64).reshape(3, 3)
+    written = 0
+    by_gt = {gt_id: (obj_id, np.asarray(R).reshape(3, 3), np.asarray(t)) for gt_id, obj_id, R, t in
+             task.instances}
+    if task.code_gt_ids:
+        r = _code_renderer(task.size)
+        for gt_id in task.code_gt_ids:
+            path = _code_path(task, gt_id)
+            if os.path.exists(path):
+                continue
+            obj_id, R, t = by_gt[gt_id]
+            if not r.has(obj_id):
+                enc = encoding.load(_WORKER["encodings"][obj_id])
+                r.add_code_model(obj_id, enc.vertices, enc.faces, enc.face_codes)
+            codes, _ = r.render_codes(obj_id, R, t, K)
+            codemap.write_code_map(path, codes)
+            written += 1
+    if task.need_masks:
+        gt_ids = sorted(by_gt)
+        paths = [(bop.mask_path(task.scene_dir, task.im_id, g, False),
+                  bop.mask_path(task.scene_dir, task.im_id, g, True)) for g in gt_ids]
+        if not all(os.path.exists(p) for pair in paths for p in pair):
+            a = _annotator(task.size)
+            for g in gt_ids:
+                if not a.has(by_gt[g][0]):
+                    m = _mesh(by_gt[g][0])
+                    a.add(by_gt[g][0], m.vertices, m.faces)
+            res = a.annotate([by_gt[g][0] for g in gt_ids], [by_gt[g][1] for g in gt_ids],
+                             [by_gt[g][2] for g in gt_ids], K)
+            for (pm, pv), ann in zip(paths, res):
+                codemap.write_mask(pm, ann["mask"])
+                codemap.write_mask(pv, ann["mask_visib"])
+                written += 2
+    return written
+
+
+def _scene_image_size(scene: str, fallback: tuple[int, int] | None) -> tuple[int, int]:
+    for modality in ("rgb", "gray"):
+        folder = os.path.join(scene, modality)
+        if os.path.isdir(folder):
+            names = sorted(os.listdir(folder))
+            if names:
+                img = cv2.imread(os.path.join(folder, names[0]), cv2.IMREAD_UNCHANGED)
+                if img is None:
+                    raise ValueError(f"{os.path.join(folder, names[0])}: OpenCV cannot decode it")
+                return img.shape[1], img.shape[0]
+    if fallback is None:
+        raise FileNotFoundError(f"{scene}: no rgb/ or gray/ images and no camera.json to size the labels")
+    return fallback
+
+
+def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=None,
+         scenes=None) -> tuple[list[ImageTask], dict[int, str]]:
+    """All image tasks of a split (finished ones included) and the encodings they use."""
+    models_dir = os.path.join(dataset_root, "models")
+    if not os.path.isdir(models_dir):
+        raise FileNotFoundError(f"expected BOP models folder not found: {models_dir}")
+    fallback = None
+    cam_path = os.path.join(dataset_root, "camera.json")
+    if os.path.isfile(cam_path):
+        cam = bop.load_camera(cam_path)
+        fallback = (cam["width"], cam["height"])
+    scene_ids = bop.list_scenes(dataset_root, split)
+    if scenes:
+        scene_ids = [s for s in scene_ids if s in set(scenes)]
+    encodings: dict[int, str] = {}
+    tasks: list[ImageTask] = []
+    for scene_id in scene_ids:
+        scene = bop.scene_dir(dataset_root, split, scene_id)
+        gts = bop.load_scene_gt(os.path.join(scene, "scene_gt.json"))
+        cams = bop.load_scene_camera(os.path.join(scene, "scene_camera.json"))
+        size = _scene_image_size(scene, fallback)
+        for im_id in sorted(gts):
+            if im_id not in cams:
+                raise ValueError(f"{os.path.join(scene, 'scene_camera.json')}: no camera for image {im_id}")
+            insts = gts[im_id]
+            code_ids = []
+            for gt_id, g in enumerate(insts):
+                if objects is not None and g.obj_id not in objects:
+                    continue
+                if g.obj_id not in encodings:
+                    path = output_path(codes_dir, g.obj_id)
+                    if not os.path.isfile(path):
+                        raise FileNotFoundError(
+                            f"no surface encoding for obj {g.obj_id}: expected {path}; run "
+                            f"python -m zebrajax.encode --models {models_dir} --out {codes_dir}")
+                    encodings[g.obj_id] = path
+                code_ids.append(gt_id)
+            need_masks = not all(
+                os.path.exists(bop.mask_path(scene, im_id, gt_id, v))
+                for gt_id in range(len(insts)) for v in (False, True))
+            if need_masks:
+                for g in insts:
+                    p = bop.model_path(models_dir, g.obj_id)
+                    if not os.path.isfile(p):
+                        raise FileNotFoundError(
+                            f"image {im_id} of {scene} needs masks, but the model of obj "
+                            f"{g.obj_id} is missing: {p}")
+            tasks.append(ImageTask(
+                scene, os.path.join(out_dir, f"{scene_id:06d}"), im_id, size,
+                tuple(cams[im_id].K.reshape(-1).tolist()),
+                tuple((gt_id, g.obj_id, tuple(g.R.reshape(-1).tolist()), tuple(g.t.tolist()))
+                      for gt_id, g in enumerate(insts)),
+                tuple(code_ids), need_masks))
+    return tasks, encodings
+
+
+def _check_manifest(out_dir: str, encodings: dict[int, str]) -> None:
+    """Record the encodings used; refuse to mix labels of different encodings."""
+    path = os.path.join(out_dir, "encodings.json")
+    current = {}
+    for obj_id, p in sorted(encodings.items()):
+        with np.load(p, allow_pickle=False) as z:
+            current[str(obj_id)] = {"file": os.path.abspath(p), "sha256": _sha256(p),
+                                    "bits": int(z["bits"]), "seed": int(z["seed"])}
+    previous = {}
+    if os.path.isfile(path):
+        previous = bop.load_json(path)
+        for k, v in current.items():
+            if k in previous and previous[k]["sha256"] != v["sha256"]:
+                raise ValueError(
+                    f"{path}: labels of obj {k} were rendered from another encoding "
+                    f"({previous[k]['file']}); delete {out_dir} or use another --out")
+    previous.update(current)
+    os.makedirs(out_dir, exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(previous, f, indent=2)
+    os.replace(tmp, path)
+
+
+def run(dataset_root: str, split: str, codes_dir: str | None = None, out_dir: str | None = None,
+        objects=None, scenes=None, workers: int = 1, backend: str | None = None,
+        progress: bool = True) -> dict:
+    """Render every missing label of a split; returns counts."""
+    codes_dir = codes_dir or os.path.join(dataset_root, "zebrajax_codes")
+    out_dir = out_dir or os.path.join(dataset_root, f"{split}_codes")
+    tasks, encodings = plan(dataset_root, split, codes_dir, out_dir, objects, scenes)
+    _check_manifest(out_dir, encodings)
+    todo = [t for t in tasks if not all(os.path.exists(p) for p in _outputs(t))]
+    stats = {"images": len(tasks), "skipped": len(tasks) - len(todo), "files": 0}
+    init = (os.path.join(dataset_root, "models"), encodings, backend)
+    bar = tqdm(total=len(todo), desc=f"labels {split}", unit="img", disable=not progress,
+               file=sys.stderr, smoothing=0.1)
+    if workers <= 1:
+        _init_worker(*init)
+        for t in todo:
+            stats["files"] += render_image(t)
+            bar.update()
+    else:
+        # spawn: every worker gets a fresh process with its own OpenGL context.
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker, initargs=init) as pool:
+            for n in pool.imap_unordered(render_image, todo, chunksize=4):
+                stats["files"] += n
+                bar.update()
+    bar.close()
+    return stats

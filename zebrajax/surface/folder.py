@@ -1,0 +1,94 @@
+"""A BOP models folder: find its ``obj_XXXXXX`` meshes and encode them all.
+
+Writes ``OUT/obj_XXXXXX.npz`` per object (format: :func:`zebrajax.surface.encoding.save`).
+Objects already encoded with the same settings are skipped unless ``force``; a file made with
+other settings is an error (re-run with ``force`` to replace it).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from zebrajax.surface import demo as demo_lib
+from zebrajax.surface import encoding, meshes
+
+_MODEL_RE = re.compile(r"^obj_(\d{6})\.(ply|obj|off|stl|glb|gltf)$", re.IGNORECASE)
+
+
+def find_models(models_dir: str) -> dict[int, str]:
+    """obj_id -> mesh path for the ``obj_XXXXXX.<ext>`` files of a BOP models folder."""
+    if not os.path.isdir(models_dir):
+        raise ValueError(f"models folder not found: {models_dir}")
+    found: dict[int, str] = {}
+    for name in sorted(os.listdir(models_dir)):
+        m = _MODEL_RE.match(name)
+        if m:
+            obj_id = int(m.group(1))
+            # Prefer .ply (BOP) when several formats of one object exist.
+            if obj_id not in found or name.lower().endswith(".ply"):
+                found[obj_id] = os.path.join(models_dir, name)
+    if not found:
+        raise ValueError(f"{models_dir}: no obj_XXXXXX.ply (or .obj/.off/.stl/.glb) files")
+    return found
+
+
+def output_path(out_dir: str, obj_id: int) -> str:
+    return os.path.join(out_dir, f"obj_{obj_id:06d}.npz")
+
+
+def _existing_matches(path: str, bits: int, seed: int) -> bool:
+    """Whether ``path`` is a finished encoding with these settings (raises if it differs)."""
+    if not os.path.exists(path):
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            got = (int(z["format_version"]), int(z["bits"]), int(z["seed"]))
+    except Exception as e:
+        raise ValueError(f"{path}: exists but is unreadable ({e}); re-run with --force") from e
+    if got != (encoding.FORMAT_VERSION, bits, seed):
+        raise ValueError(
+            f"{path}: exists with format_version/bits/seed {got}, asked for "
+            f"{(encoding.FORMAT_VERSION, bits, seed)}; re-run with --force to replace it"
+        )
+    return True
+
+
+def encode_folder(
+    models: dict[int, str] | None,
+    out_dir: str,
+    bits: int = encoding.DEFAULT_BITS,
+    seed: int = 0,
+    force: bool = False,
+    demo: bool = False,
+    progress: bool = True,
+) -> list[dict]:
+    """Encode objects into ``out_dir``; returns one summary dict per object."""
+    os.makedirs(out_dir, exist_ok=True)
+    ids = sorted(demo_lib.DEMO_NAMES) if demo else sorted(models)
+    rows = []
+    bar = tqdm(ids, desc="encode", unit="obj", disable=not progress, file=sys.stderr)
+    for obj_id in bar:
+        out = output_path(out_dir, obj_id)
+        if not force and _existing_matches(out, bits, seed):
+            rows.append({"obj_id": obj_id, "status": "skipped (exists)", "path": out})
+            continue
+        bar.set_postfix_str(f"obj {obj_id}")
+        t0 = time.perf_counter()
+        mesh = demo_lib.demo_mesh(obj_id) if demo else meshes.load_mesh(models[obj_id])
+        enc = encoding.encode_mesh(mesh, bits=bits, seed=seed)
+        encoding.save(enc, out)
+        sizes = np.bincount(enc.vertex_codes, minlength=enc.num_classes)
+        rows.append({
+            "obj_id": obj_id, "status": "encoded", "path": out,
+            "vertices_before": enc.source_vertices, "vertices_after": int(enc.vertices.shape[0]),
+            "faces_after": int(enc.faces.shape[0]), "subdivisions": enc.subdivisions,
+            "group_size": (int(sizes.min()), int(sizes.max())),
+            "seconds": time.perf_counter() - t0,
+        })
+    return rows

@@ -1,0 +1,212 @@
+"""The training loop: one network per object, resumable, with an optional validator.
+
+One network per object (``objects`` in the config), trained in turn, each in
+``{workdir}/obj_{id:06d}/`` (the layout of :mod:`zebrajax.model.checkpoint`) with
+``metrics.jsonl`` and TensorBoard logs (:mod:`zebrajax.training.logger`).  Re-running resumes
+from the newest checkpoint; a finished object is skipped.  A NaN or inf loss stops the run with
+a message; the newest checkpoint (saved before it) is kept.
+
+Validation is injected: ``train_object(..., validator=V)`` calls ``V.due(step)`` after every
+step and ``V(step, variables, data_state)`` when due (the evaluation side builds validators,
+:mod:`zebrajax.evaluation.validation`; training never imports evaluation or inference).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from zebrajax import config as config_lib
+from zebrajax.data import pipeline, prepare
+from zebrajax.data.crops import check_method
+from zebrajax.data.transforms import TrainTransform
+from zebrajax.model import checkpoint, network
+from zebrajax.model.losses import LossConfig
+from zebrajax.rendering.synthesis import SynthConfig
+from zebrajax.training import logger, sharding
+from zebrajax.training import state as state_lib
+from zebrajax.training.step import train_step
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or inf."""
+
+
+def object_workdir(workdir: str, obj_id: int) -> str:
+    return os.path.join(workdir, f"obj_{obj_id:06d}")
+
+
+def build_data(cfg, obj_id: int):
+    """The infinite batch dataset (grain MapDataset, element k = batch k) of one object."""
+    root = cfg.dataset_root
+    if not root or not os.path.isdir(root):
+        raise FileNotFoundError(f"dataset_root {root!r} is not a folder (set dataset_root=...)")
+    sources, sizes = [], []
+    for split, n in zip(cfg.train_splits, cfg.split_batch):
+        if n == 0:
+            continue
+        index = pipeline.index_split(root, split, obj_id, cfg.min_visib_fract,
+                                     codes_dir=prepare.labels_dir(cfg, split))
+        source = pipeline.BopSource(index)
+        if cfg.loader_cache_mb > 0:
+            source = pipeline.CachedSource(source, cfg.loader_cache_mb / len(cfg.train_splits))
+        sources.append(source)
+        sizes.append(int(n))
+    return pipeline.make_train_dataset(sources, sizes, TrainTransform.from_config(cfg), cfg.seed)
+
+
+def keep_encoding(cfg, workdir: str, obj_id: int) -> None:
+    """Copy the object's surface encoding into the workdir (the predictor reads it from there);
+    a resumed run must use the very same codes."""
+    src = os.path.join(prepare.codes_dir(cfg), f"obj_{obj_id:06d}.npz")
+    dst = os.path.join(workdir, checkpoint.ENCODING_FILE)
+    if not os.path.isfile(src):
+        raise FileNotFoundError(f"surface encoding not found: {src}")
+    if os.path.isfile(dst):
+        with open(src, "rb") as a, open(dst, "rb") as b:
+            if a.read() != b.read():
+                raise ValueError(f"{src} differs from the encoding this run was trained with "
+                                 f"({dst}); use a new --workdir or restore the old encoding")
+        return
+    shutil.copyfile(src, dst + ".tmp")
+    os.replace(dst + ".tmp", dst)
+
+
+def restore_or_init(cfg, mngr, obj_id: int, tx, sharding_):
+    """(state, data_state or None): the newest checkpoint of ``mngr``, else a fresh state (a
+    resumed or finished run never compiles the initialisation)."""
+    abstract = state_lib.abstract(cfg, tx, sharding_)
+    restored = checkpoint.restore_training(mngr, abstract.variables, abstract.train_items)
+    if restored is not None:
+        variables, train, data_state, _ = restored
+        return state_lib.TrainState.from_items(variables, train), data_state
+    rng = jax.random.fold_in(jax.random.key(cfg.seed), obj_id)
+    state = jax.jit(partial(state_lib.create, cfg, tx=tx), out_shardings=sharding_)(rng)
+    return state, None
+
+
+def _diverged(obj_id: int, since: int, done: int, mngr, workdir: str) -> TrainingDiverged:
+    return TrainingDiverged(
+        f"obj {obj_id}: the loss or a gradient became NaN/inf between step {since} and step "
+        f"{done}; the newest checkpoint (step {mngr.latest_step()}) in {workdir} is the last "
+        "good state")
+
+
+def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool = True) -> dict:
+    """Train (or resume) the network of one object.  Returns the last logged metrics (with
+    ``best``, the validator's best, when there is one)."""
+    os.makedirs(workdir, exist_ok=True)
+    keep_encoding(cfg, workdir, obj_id)
+    mesh = sharding.make_mesh()
+    gbatch = config_lib.batch_size(cfg)
+    sharding.check_batch_size(gbatch, mesh)
+    repl = sharding.replicated(mesh)
+    tx = state_lib.make_optimizer(cfg)
+    mngr = checkpoint.manager(workdir, cfg.keep_checkpoints)
+    latest = mngr.latest_step()
+    if latest is not None and latest >= cfg.num_steps:  # finished (or a converted network)
+        mngr.close()
+        return {"step": int(latest), "status": "finished"}
+    state, data_state = restore_or_init(cfg, mngr, obj_id, tx, repl)
+    start = int(state.step)
+    cfg_json = json.loads(cfg.to_json())
+    it = pipeline.make_train_iterator(build_data(cfg, obj_id), num_workers=cfg.num_workers)
+    if data_state is not None:
+        it.set_state(data_state)
+    step_fn = jax.jit(partial(train_step, net=network.make_net(cfg),
+                              loss_cfg=LossConfig.from_config(cfg), tx=tx, bgr=cfg.input_bgr),
+                      donate_argnums=(0,), out_shardings=(repl, repl, repl))
+    writer = logger.create(workdir)
+    bar = tqdm(total=cfg.num_steps, initial=start, desc=f"train obj {obj_id}", unit="step",
+               disable=not progress or jax.process_index() != 0, file=sys.stderr,
+               dynamic_ncols=True)
+    save = lambda: checkpoint.save(mngr, int(state.step), state.variables,  # noqa: E731
+                                   state.train_items, it.get_state(), cfg_json)
+    all_finite = jnp.ones((), bool)
+    last = {}
+    t_last, s_last = time.perf_counter(), start
+    try:
+        for step in range(start, cfg.num_steps):
+            host_batch = next(it)
+            if jax.process_count() > 1:  # every host builds batch k; each feeds its own rows
+                rows = sharding.process_slice(gbatch)
+                host_batch = {k: v[rows] for k, v in host_batch.items()}
+            state, metrics, finite = step_fn(state, sharding.to_global(host_batch, mesh))
+            all_finite = all_finite & finite
+            done = step + 1
+            is_log = done % cfg.log_every == 0 or done == cfg.num_steps
+            is_ckpt = done % cfg.checkpoint_every == 0 or done == cfg.num_steps
+            is_val = validator is not None and validator.due(done)
+            if is_log or is_ckpt or is_val:
+                if not bool(all_finite):  # checked before any save: bad states are never saved
+                    raise _diverged(obj_id, s_last, done, mngr, workdir)
+            if is_ckpt:
+                save()
+            if is_log:
+                host = jax.device_get(metrics)
+                now = time.perf_counter()
+                rate = (done - s_last) / max(now - t_last, 1e-9)
+                t_last, s_last = now, done
+                writer.write(done, host, rate)
+                last = {k: float(np.asarray(v)) for k, v in host.items() if np.ndim(v) == 0}
+                bar.set_postfix(loss=f"{last['loss']:.4f}", mask=f"{last['mask_loss']:.4f}",
+                                code=f"{last['code_loss']:.4f}")
+            if is_val:
+                summary = validator(done, state.variables, it.get_state())
+                writer.write_validation(done, summary)
+                bar.write(validator.describe(done, summary))
+            bar.update()
+    except KeyboardInterrupt:
+        # Ctrl-C / SIGINT: keep the finished steps (the state is consistent between steps).
+        try:
+            if bool(all_finite) and int(state.step) > (mngr.latest_step() or 0):
+                save()
+        finally:
+            mngr.wait_until_finished()
+        raise
+    finally:
+        bar.close()
+        writer.close()
+        mngr.wait_until_finished()
+        mngr.close()
+        if validator is not None:
+            validator.close()
+    last["step"] = cfg.num_steps
+    if validator is not None and validator.best is not None:
+        last["best"] = validator.best
+    return last
+
+
+def check_sections(cfg) -> None:
+    """Build what the config's sections configure, so a bad value is an error before any work
+    (each section's checks live in its dataclass)."""
+    network.NetConfig.from_config(cfg)
+    LossConfig.from_config(cfg)
+    SynthConfig.from_config(cfg)
+    check_method(cfg.crop_method)
+    state_lib.learning_rate(cfg)
+
+
+def train_all(cfg, workdir: str, make_validator=None, progress: bool = True) -> dict:
+    """Prepare the data (process 0), then train every object of the config in turn; returns
+    {obj_id: last metrics}.  ``make_validator(cfg, obj_workdir, obj_id)`` gives each object's
+    validator (or None)."""
+    check_sections(cfg)
+    sharding.maybe_initialize_distributed(cfg.distributed)
+    if jax.process_index() == 0:
+        prepare.prepare(cfg, progress)
+    results = {}
+    for obj_id in cfg.objects:
+        wd = object_workdir(workdir, int(obj_id))
+        validator = make_validator(cfg, wd, int(obj_id)) if make_validator else None
+        results[int(obj_id)] = train_object(cfg, wd, int(obj_id), validator, progress)
+    return results

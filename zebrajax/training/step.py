@@ -1,0 +1,32 @@
+"""One optimisation step, pure: network, loss with the carried EMA histogram, Adam."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from zebrajax.model import losses
+from zebrajax.model.network import normalize_images
+from zebrajax.training.state import TrainState
+
+
+def train_step(state: TrainState, batch: dict, *, net, loss_cfg: losses.LossConfig, tx,
+               bgr: bool):
+    """One step (jit it with the static keywords bound).  Returns (new state, metrics, finite
+    flag: whether the loss and every gradient were finite)."""
+    x = normalize_images(batch["image"], bgr)
+
+    def loss_fn(params):
+        out, updates = net.apply({"params": params, "batch_stats": state.batch_stats}, x,
+                                 train=True, mutable=["batch_stats"])
+        loss, aux = losses.zebrapose_loss(out, batch, state.hist, state.step, loss_cfg)
+        return loss, (aux, updates["batch_stats"])
+
+    (loss, (aux, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    params = jax.tree.map(lambda p, u: p + u, state.params, updates)
+    new = state.replace(step=state.step + 1, params=params, batch_stats=batch_stats,
+                        opt_state=opt_state, hist=aux["hist"])
+    finite = jnp.isfinite(loss) & jnp.all(
+        jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
+    return new, aux["metrics"], finite
