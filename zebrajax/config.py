@@ -85,6 +85,10 @@ def base() -> ml_collections.ConfigDict:
     c.net.blocks = (3, 4, 6, 3)  # layer1, layer2, layer4, layer5 blocks
     c.net.decoder_width = 0  # upsampling blocks' width; 0 = 4 x base_width (the paper's)
     c.net.aspp_rates = (6, 12, 18)  # ASPP dilations at output stride 8 (the paper's, for 256 px)
+    # How convolutions are computed (the same values, to float rounding): "auto" = "cpu" on the
+    # CPU backend, else "xla"; "cpu" = zebrajax.model.cpu_conv (XLA's forward, backward as
+    # matrix products: XLA:CPU's own kernel gradients are 2-1000x slower); "xla" = XLA's own.
+    c.net.conv_impl = "auto"
     c.backbone_weights = ""  # torchvision ResNet-34 weights for stem/layer1/layer2 ("" = random)
     c.dtype = "float32"  # compute dtype of the network ("bfloat16" on GPUs/TPUs)
     # ---- loss

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from zebrajax import config
+from zebrajax.model import cpu_conv
 
 # PyTorch's default conv init: kaiming_uniform(a=sqrt(5)) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
 torch_default_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
@@ -58,6 +59,19 @@ def _torch_bias_init(fan_in: int):
     return init
 
 
+CONV_IMPLS = ("auto", "cpu", "xla")
+
+
+def conv_classes(impl: str):
+    """(Conv, ConvTranspose) for a resolved ``net.conv_impl``: zebrajax's CPU backward
+    (:mod:`zebrajax.model.cpu_conv`, the same parameters) or Flax's own.  ``ZebraPoseNet``
+    resolves "auto" to the CPU one on the CPU backend only: GPUs and TPUs keep the vendor
+    convolutions."""
+    if impl == "cpu":
+        return cpu_conv.Conv, cpu_conv.ConvTranspose
+    return nn.Conv, nn.ConvTranspose
+
+
 def _bn(train: bool, name: str, dtype) -> nn.BatchNorm:
     return nn.BatchNorm(use_running_average=not train, momentum=0.9, epsilon=1e-5, dtype=dtype,
                         name=name)
@@ -71,11 +85,13 @@ class BasicBlock(nn.Module):
     dilation: int = 1
     downsample: bool = False
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"  # resolved by ZebraPoseNet (see conv_classes)
 
     @nn.compact
     def __call__(self, x, train: bool):
         d = self.dilation
-        conv = lambda f, k, s, dil, name: nn.Conv(  # noqa: E731
+        Conv, _ = conv_classes(self.conv_impl)
+        conv = lambda f, k, s, dil, name: Conv(  # noqa: E731
             f, (k, k), (s, s), padding=[(dil * (k // 2), dil * (k // 2))] * 2,
             kernel_dilation=(dil, dil), use_bias=False, kernel_init=torch_default_kernel_init,
             dtype=self.dtype, name=name)
@@ -84,7 +100,7 @@ class BasicBlock(nn.Module):
         y = conv(self.features, 3, 1, d, "conv2")(y)
         y = _bn(train, "bn2", self.dtype)(y)
         if self.downsample:
-            x = nn.Conv(self.features, (1, 1), (self.stride, self.stride), use_bias=False,
+            x = Conv(self.features, (1, 1), (self.stride, self.stride), use_bias=False,
                         kernel_init=torch_default_kernel_init, dtype=self.dtype,
                         name="downsample_conv")(x)
             x = _bn(train, "downsample_bn", self.dtype)(x)
@@ -96,18 +112,20 @@ class UpBlock(nn.Module):
 
     features: int
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"  # resolved by ZebraPoseNet (see conv_classes)
 
     @nn.compact
     def __call__(self, x, train: bool):
         # PyTorch ConvTranspose2d(k=3, s=2, p=1, output_padding=1) == lax.conv_transpose with
         # explicit padding (k-1-p, k-1-p+output_padding) = (1, 2) and the transposed kernel.
-        x = nn.ConvTranspose(self.features, (3, 3), strides=(2, 2), padding=((1, 2), (1, 2)),
+        Conv, ConvTranspose = conv_classes(self.conv_impl)
+        x = ConvTranspose(self.features, (3, 3), strides=(2, 2), padding=((1, 2), (1, 2)),
                              transpose_kernel=True, use_bias=False,
                              kernel_init=torch_default_kernel_init, dtype=self.dtype,
                              name="deconv")(x)
         x = nn.relu(_bn(train, "bn0", self.dtype)(x))
         for i in (1, 2):
-            x = nn.Conv(self.features, (3, 3), padding=[(1, 1), (1, 1)], use_bias=False,
+            x = Conv(self.features, (3, 3), padding=[(1, 1), (1, 1)], use_bias=False,
                         kernel_init=torch_default_kernel_init, dtype=self.dtype,
                         name=f"conv{i}")(x)
             x = nn.relu(_bn(train, f"bn{i}", self.dtype)(x))
@@ -120,14 +138,16 @@ class ASPP(nn.Module):
     features: int = 256
     rates: Sequence[int] = (6, 12, 18)
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"  # resolved by ZebraPoseNet (see conv_classes)
 
     @nn.compact
     def __call__(self, x, train: bool):
         cin = x.shape[-1]
+        Conv, _ = conv_classes(self.conv_impl)
 
         def branch(y, k, rate, name, bn_name):
             pad = rate * (k // 2)
-            y = nn.Conv(self.features, (k, k), padding=[(pad, pad)] * 2,
+            y = Conv(self.features, (k, k), padding=[(pad, pad)] * 2,
                         kernel_dilation=(rate, rate), kernel_init=torch_default_kernel_init,
                         bias_init=_torch_bias_init(cin * k * k), dtype=self.dtype, name=name)(y)
             return nn.relu(_bn(train, bn_name, self.dtype)(y))
@@ -156,12 +176,15 @@ class NetConfig:
     # narrow them; published weights always have the paper's width.
     decoder_width: int
     aspp_rates: tuple[int, int, int]
+    conv_impl: str  # "auto", "cpu" or "xla": how convolutions are computed (same values)
 
     def __post_init__(self):
         object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
         object.__setattr__(self, "aspp_rates", tuple(int(r) for r in self.aspp_rates))
         if len(self.blocks) != 4:
             raise ValueError(f"net.blocks must list 4 stages, got {self.blocks}")
+        if self.conv_impl not in CONV_IMPLS:
+            raise ValueError(f"net.conv_impl must be one of {CONV_IMPLS}, got {self.conv_impl!r}")
         self.num_digits  # noqa: B018  (raises for an impossible bits / radix pair)
 
     @classmethod
@@ -198,33 +221,37 @@ class ZebraPoseNet(nn.Module):
         if x.ndim != 4 or x.shape[-1] != 3 or x.shape[1] % 8 or x.shape[2] % 8:
             raise ValueError(f"input must be (B, H, W, 3) with H, W multiples of 8, got {x.shape}")
         x = x.astype(self.dtype)
+        impl = cfg.conv_impl
+        if impl == "auto":
+            impl = "cpu" if jax.default_backend() == "cpu" else "xla"
+        Conv, _ = conv_classes(impl)
         # resnet_layer_1: stem -> x_128 (stride 2)
-        x = nn.Conv(w, (7, 7), (2, 2), padding=[(3, 3), (3, 3)], use_bias=False,
+        x = Conv(w, (7, 7), (2, 2), padding=[(3, 3), (3, 3)], use_bias=False,
                     kernel_init=torch_default_kernel_init, dtype=self.dtype, name="stem_conv")(x)
         x_128 = nn.relu(_bn(train, "stem_bn", self.dtype)(x))
         # resnet_layer_2: maxpool 3x3/2 (pad 1) + layer1 -> x_64
         x = nn.max_pool(x_128, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
         for i in range(cfg.blocks[0]):
-            x = BasicBlock(w, dtype=self.dtype, name=f"layer1_{i}")(x, train)
+            x = BasicBlock(w, dtype=self.dtype, conv_impl=impl, name=f"layer1_{i}")(x, train)
         x_64 = x
         # resnet_layer_3: layer2 (stride 2)
         for i in range(cfg.blocks[1]):
             x = BasicBlock(2 * w, stride=2 if i == 0 else 1, downsample=i == 0, dtype=self.dtype,
-                           name=f"layer2_{i}")(x, train)
+                           conv_impl=impl, name=f"layer2_{i}")(x, train)
         # New dilated stages at output stride 8.
         for i in range(cfg.blocks[2]):
             x = BasicBlock(4 * w, dilation=2, downsample=i == 0, dtype=self.dtype,
-                           name=f"layer4_{i}")(x, train)
+                           conv_impl=impl, name=f"layer4_{i}")(x, train)
         for i in range(cfg.blocks[3]):
             x = BasicBlock(8 * w, dilation=4, downsample=i == 0, dtype=self.dtype,
-                           name=f"layer5_{i}")(x, train)
-        x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, name="aspp")(x, train)
-        x = UpBlock(cfg.decoder_features, dtype=self.dtype, name="upsample_1")(x, train)
+                           conv_impl=impl, name=f"layer5_{i}")(x, train)
+        x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, conv_impl=impl, name="aspp")(x, train)
+        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_1")(x, train)
         x = jnp.concatenate([x, x_64], axis=-1)
-        x = UpBlock(cfg.decoder_features, dtype=self.dtype, name="upsample_2")(x, train)
+        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_2")(x, train)
         x = jnp.concatenate([x, x_128], axis=-1)
         cin = x.shape[-1]
-        head = lambda f, name: nn.Conv(  # noqa: E731
+        head = lambda f, name: Conv(  # noqa: E731
             f, (1, 1), kernel_init=torch_default_kernel_init, bias_init=_torch_bias_init(cin),
             dtype=self.dtype, name=name)
         n = cfg.num_digits
