@@ -12,6 +12,7 @@ from zebrajax import predict
 from zebrajax import train
 from zebrajax.evaluation import detections
 from zebrajax.evaluation import report
+from zebrajax.evaluation import scoring
 from zebrajax.surface import codes as codes_lib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -78,6 +79,7 @@ def test_network_path_end_to_end(tmp_path):
     v = res["objects"]["1"]
     assert v["instances"] > 0 and 0 <= v["add_s_recall"] <= 1
     assert v["per_bit_error"] is not None and len(v["per_bit_error"]) == 8
+    assert 0 <= v["mask_iou"] <= 1 and res["mean"]["mask_iou"] == v["mask_iou"]
     out = tmp_path / "run" / "eval_test"
     assert (out / "results.json").is_file() and (out / "results.csv").is_file()
     assert (out / "pictures" / "per_bit_error.png").is_file()
@@ -97,3 +99,22 @@ def test_pred_codes_decodes_bits_and_radix_digits():
     logits4 = rng.normal(size=digits.shape + (4,))
     np.put_along_axis(logits4, digits[..., None].astype(np.int64), 10.0, axis=-1)
     np.testing.assert_array_equal(codes_lib.logits_to_codes(logits4, 4), codes)
+
+
+def test_roi_errors_mask_iou_and_bit_errors_in_closed_form():
+    """An 8x8 ROI cropped with the identity: the ground truth visible in rows 0-3 (code 5 =
+    0b0101), the network's mask over rows 2-7 predicting code 4 (0b0100) everywhere.
+    Intersection 2 rows, union 8 rows: IoU 16 / 64; inside the ground truth (32 pixels) only the
+    last of the 4 bits is wrong."""
+    gt_map = np.full((8, 8), -1, np.int32)
+    gt_map[:4] = 5
+    mask_logits = np.where(np.arange(8)[:, None] >= 2, 3.0, -3.0) * np.ones((1, 8, 8))
+    bits4 = np.array([0, 1, 0, 0], float) * 2 - 1  # code 4, MSB first, as +-1 logits
+    code_logits = np.broadcast_to(bits4, (1, 8, 8, 4)).copy()
+    identity = np.array([[[1.0, 0, 0], [0, 1.0, 0]]], np.float32)
+    (e,) = list(scoring.roi_errors((mask_logits, code_logits, identity), gt_map, 4, 2))
+    assert (e.mask_inter, e.mask_union) == (16, 64)
+    assert e.pixels == 32
+    np.testing.assert_array_equal(e.wrong_bits, [0, 0, 0, 32])
+    assert (e.pred[:2] == -1).all() and (e.pred[2:] == 4).all()
+    np.testing.assert_array_equal(e.gt, gt_map)

@@ -10,7 +10,8 @@ or failed instance counts as an error of 10 m.
 Writes to ``{workdir}/eval_{split}/``: ``results.json`` (``mean`` with ``add_s_recall`` as a
 fraction, per object, the symmetric-object list used), ``results.csv``, the BOP results CSV
 ``zebrajax_{dataset}-{split}.csv`` (failed estimates left out, real per-image times), timing per
-stage, per-bit error rates (where ground-truth code maps exist) and PNG pictures: pose overlays,
+stage, per-bit error rates and the mask IoU (predicted vs ground-truth visible mask in the ROIs;
+where ground-truth code maps exist) and PNG pictures: pose overlays,
 predicted bit planes beside the ground truth, the per-bit error histogram.
 
 ``--codes-from-labels`` replaces the network by the prerendered ground-truth code maps and
@@ -86,6 +87,8 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     keys = ("add_s_recall", "auc_add_s", "auc_add_s_or_add", "ar_mssd", "ar_mspd")
     mean = {k: float(np.nanmean([v[k] for v in per_obj.values()])) for k in keys}
     mean["instances"] = int(sum(v["instances"] for v in per_obj.values()))
+    ious = [v["mask_iou"] for v in per_obj.values() if v["mask_iou"] is not None]
+    mean["mask_iou"] = float(np.mean(ious)) if ious else None
     ds = bop.DATASETS.get(cfg.dataset)
     result = {"dataset": cfg.dataset, "split": split, "solver": solver_cfg.solver,
               "pnp": {"threshold": solver_cfg.threshold,

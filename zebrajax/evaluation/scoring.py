@@ -100,9 +100,23 @@ def gt_code_map(work: ImageWork, labels_dir: str, shape) -> np.ndarray:
     return gt_map
 
 
-def bit_errors(outputs, gt_map: np.ndarray, bits: int, radix: int):
-    """Per ROI: (ground-truth code crop, predicted codes, (bits,) wrong-bit counts, pixels)
-    inside the ground-truth visible mask."""
+@dataclasses.dataclass
+class RoiErrors:
+    """One ROI's network outputs against the ground truth, in its output map: the cropped
+    ground-truth codes (-1 outside the visible mask), the predicted codes (-1 outside the
+    predicted mask), wrong-bit counts over the ground-truth visible pixels, and the masks'
+    intersection and union."""
+
+    gt: np.ndarray
+    pred: np.ndarray
+    wrong_bits: np.ndarray  # (bits,)
+    pixels: int  # ground-truth visible pixels
+    mask_inter: int
+    mask_union: int
+
+
+def roi_errors(outputs, gt_map: np.ndarray, bits: int, radix: int):
+    """:class:`RoiErrors` per ROI of ``outputs`` (mask logits, code logits, affines)."""
     m_log, c_log, affines = outputs
     for k in range(len(affines)):
         g = crops.warp_labels(gt_map, affines[k], c_log.shape[1], fill=-1)
@@ -112,8 +126,10 @@ def bit_errors(outputs, gt_map: np.ndarray, bits: int, radix: int):
             pb = codes_lib.codes_to_bits(codes_lib.logits_to_codes(c_log[k][sel], radix), bits)
             gb = codes_lib.codes_to_bits(g[sel].astype(np.uint32), bits)
             wrong = (pb != gb).sum(0)
+        pm = m_log[k] > 0
         pc = codes_lib.logits_to_codes(c_log[k], radix).astype(np.int64)
-        yield g, np.where(m_log[k] > 0, pc, -1), wrong, int(sel.sum())
+        yield RoiErrors(g, np.where(pm, pc, -1), wrong, int(sel.sum()),
+                        int((pm & sel).sum()), int((pm | sel).sum()))
 
 
 def by_score(poses) -> list:
@@ -159,7 +175,7 @@ def instance_row(work: ImageWork, g_id: int, g, info, pose, facts: ObjectFacts,
 
 
 def summarize(results: list[dict], facts: ObjectFacts, bit_err, bit_cnt: int,
-              t_stage: dict) -> dict:
+              t_stage: dict, mask_iu=(0, 0)) -> dict:
     """The object's scores over its instance rows."""
     add_s = np.array([r["add_s"] for r in results])
     adi_e = np.array([r["adi"] for r in results])
@@ -178,6 +194,8 @@ def summarize(results: list[dict], facts: ObjectFacts, bit_err, bit_cnt: int,
         "failed": int(sum(not r["ok"] for r in results)),
         "diameter_mm": facts.diameter,
         "per_bit_error": (bit_err / bit_cnt).tolist() if bit_cnt else None,
+        # predicted vs ground-truth visible mask in the ROIs, pooled over them
+        "mask_iou": mask_iu[0] / mask_iu[1] if mask_iu[1] else None,
         "timing": {k: (v / max(t_stage["images"], 1) if k != "images" else v)
                    for k, v in t_stage.items()},
     }
@@ -205,6 +223,7 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
         os.path.join(prepare.codes_dir(cfg), f"obj_{obj_id:06d}.npz"))
     bits = enc.bits
     results, bop_rows, bit_err, bit_cnt = [], [], np.zeros(bits), 0
+    mask_iu = np.zeros(2, np.int64)  # intersection, union
     t_stage = {"crop_network_s": 0.0, "postprocess_pnp_s": 0.0, "images": 0}
     pics = 0
     todo = test_images(cfg, obj_id, max_images)
@@ -230,12 +249,13 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
         t_stage["images"] += 1
         stem = os.path.join(out_dir, "pictures", f"obj{obj_id:06d}_{work.scene_id}_{work.im_id}")
         if gt_map is not None and boxes and not codes_from_labels and "outputs" in timings:
-            for g, pc, wrong, n in bit_errors(timings["outputs"], gt_map, bits, pred.radix):
-                bit_err += wrong
-                bit_cnt += n
+            for e in roi_errors(timings["outputs"], gt_map, bits, pred.radix):
+                bit_err += e.wrong_bits
+                bit_cnt += e.pixels
+                mask_iu += (e.mask_inter, e.mask_union)
                 if pics < pictures_max:
                     pictures.write_png(stem + "_bits.png", np.repeat(
-                        pictures.bit_planes_picture(pc, g, bits)[..., None], 3, 2))
+                        pictures.bit_planes_picture(e.pred, e.gt, bits)[..., None], 3, 2))
         for p in by_score(poses):
             if p.ok:
                 bop_rows.append({"scene_id": work.scene_id, "im_id": work.im_id, "obj_id": obj_id,
@@ -251,5 +271,5 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
         for g_id, g, i in work.instances:
             results.append(instance_row(work, g_id, g, i, matched.get(g_id), facts,
                                         image.shape[1]))
-    summary = summarize(results, facts, bit_err, bit_cnt, t_stage)
+    summary = summarize(results, facts, bit_err, bit_cnt, t_stage, tuple(int(v) for v in mask_iu))
     return {"summary": summary, "instances": results, "bop_rows": bop_rows}
