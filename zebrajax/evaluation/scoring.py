@@ -137,34 +137,36 @@ def by_score(poses) -> list:
     return [poses[k] for k in np.argsort([-p.score for p in poses])] if poses else []
 
 
-def match(poses, work: ImageWork, facts: ObjectFacts) -> dict:
-    """Greedy matching: estimates by score, each to the unmatched instance of lowest ADD(-S).
-    Returns {gt_id: pose} of the matched instances, in matching order."""
+def match(ordered, work: ImageWork, facts: ObjectFacts) -> dict:
+    """Greedy matching: the estimates in ``ordered`` (:func:`by_score`), each to the unmatched
+    instance of lowest ADD(-S).  Returns {gt_id: (pose, its ADD(-S) mm)} of the matched
+    instances, in matching order."""
     matched = {}
     free = {g_id: g for g_id, g, _ in work.instances}
-    for p in by_score(poses):
+    for p in ordered:
         if not p.ok or not free:
             continue
         cand = {g_id: metrics.add_s(p.R, p.t, g.R, g.t, facts.points, facts.symmetric)
                 for g_id, g in free.items()}
         g_id = min(cand, key=cand.get)
         free.pop(g_id)
-        matched[g_id] = p
+        matched[g_id] = (p, cand[g_id])
     return matched
 
 
-def instance_row(work: ImageWork, g_id: int, g, info, pose, facts: ObjectFacts,
+def instance_row(work: ImageWork, g_id: int, g, info, matched, facts: ObjectFacts,
                  image_width: int) -> dict:
-    """The errors of one ground-truth instance (a failed one counts 10 m)."""
+    """The errors of one ground-truth instance, given its :func:`match` entry (pose, ADD(-S)) or
+    None (a failed one counts 10 m)."""
     row = {"scene_id": work.scene_id, "im_id": work.im_id, "gt_id": g_id,
-           "visib_fract": info.visib_fract, "ok": pose is not None}
-    if pose is None:
+           "visib_fract": info.visib_fract, "ok": matched is not None}
+    if matched is None:
         row.update(add_s=metrics.FAILED_ERROR_MM, add=metrics.FAILED_ERROR_MM,
                    adi=metrics.FAILED_ERROR_MM)
         return row
+    pose, add_s = matched
     pts, K = facts.points, work.camera.K
-    row.update(add_s=metrics.add_s(pose.R, pose.t, g.R, g.t, pts, facts.symmetric),
-               add=metrics.add(pose.R, pose.t, g.R, g.t, pts),
+    row.update(add_s=add_s, add=metrics.add(pose.R, pose.t, g.R, g.t, pts),
                adi=metrics.adi(pose.R, pose.t, g.R, g.t, pts))
     row["mssd"] = metrics.mssd(pose.R, pose.t, g.R, g.t, pts, facts.syms)
     # BOP normalises MSPD to a 640 px wide image.
@@ -256,14 +258,15 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
                 if pics < pictures_max:
                     pictures.write_png(stem + "_bits.png", np.repeat(
                         pictures.bit_planes_picture(e.pred, e.gt, bits)[..., None], 3, 2))
-        for p in by_score(poses):
+        ordered = by_score(poses)
+        for p in ordered:
             if p.ok:
                 bop_rows.append({"scene_id": work.scene_id, "im_id": work.im_id, "obj_id": obj_id,
                                  "score": p.score, "R": p.R, "t": p.t, "time": t_img})
-        matched = match(poses, work, facts)
+        matched = match(ordered, work, facts)
         if pics < pictures_max:
             gts = {g_id: g for g_id, g, _ in work.instances}
-            for g_id, p in matched.items():
+            for g_id, (p, _) in matched.items():
                 g = gts[g_id]
                 pictures.write_png(stem + "_pose.png", pictures.overlay(
                     image, work.camera.K, (p.R, p.t), (g.R, g.t), facts.points))
