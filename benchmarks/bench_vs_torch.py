@@ -336,18 +336,12 @@ def bench_network(size, B, steps, worker, channels_last):
         print(f"| {names[k]} | {fmt(ips[k])} | {fmt(t_step[k], 3)} | {fmt(fps[k])} | "
               f"{fmt(c, 1)} |")
     print()
-    print(f"- train: cpu_conv / XLA = **{ips['jax_cpu'] / ips['jax_xla']:.2f}x**", end="")
-    if do_torch:
-        print(f"; PyTorch / XLA = {ips['torch'] / ips['jax_xla']:.2f}x; PyTorch / cpu_conv = "
-              f"**{ips['torch'] / ips['jax_cpu']:.2f}x**")
-    else:
-        print()
-    print(f"- forward: cpu_conv / XLA = {fps['jax_cpu'] / fps['jax_xla']:.2f}x", end="")
-    if do_torch:
-        print(f"; PyTorch / XLA = {fps['torch'] / fps['jax_xla']:.2f}x; PyTorch / cpu_conv = "
-              f"{fps['torch'] / fps['jax_cpu']:.2f}x")
-    else:
-        print()
+    for label, rate, bold in (("train", ips, "**"), ("forward", fps, "")):
+        line = f"- {label}: cpu_conv / XLA = {bold}{rate['jax_cpu'] / rate['jax_xla']:.2f}x{bold}"
+        if do_torch:
+            line += (f"; PyTorch / XLA = {rate['torch'] / rate['jax_xla']:.2f}x; PyTorch / "
+                     f"cpu_conv = {bold}{rate['torch'] / rate['jax_cpu']:.2f}x{bold}")
+        print(line)
     sys.stdout.flush()
 
 
