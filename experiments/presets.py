@@ -22,6 +22,9 @@ def paper(dataset: str, objects):
     c.crop_method = "crop_resize"
     c.num_steps = 380_000
     c.num_workers = 8
+    # The official code always starts stem, layer1 and layer2 from torchvision's ImageNet
+    # ResNet-34 (downloaded once and checked: zebrajax.model.weights).
+    c.backbone_weights = "torchvision"
     return c
 
 
@@ -59,4 +62,24 @@ def ablation(name: str, arg):
         c.name = name
     else:
         raise ValueError(f"experiments/{name}.py: arg must be 'paper' or 'cpu', got {arg!r}")
+    return c
+
+
+def table_top(c, models: str):
+    """The synthesis that transfers to real photos (issue 15): table-top scenes of all the
+    dataset's objects with distractors, occluders, random materials and camera effects, the
+    official colour augmentation at training time."""
+    s = c.synthetic
+    s.models = models
+    s.views = "table"
+    s.min_objects = 5
+    s.max_objects = 8
+    s.distance = (500.0, 1300.0)  # the BOP LM card: test objects at 346-1,500 mm
+    s.elevation = (10.0, 85.0)  # and elevation 0-90 deg
+    s.distractors = 6
+    s.occluders = 2
+    s.random_materials = True
+    s.camera_effects = True
+    s.workers = 2
+    c.augment_color = True
     return c

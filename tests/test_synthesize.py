@@ -10,7 +10,7 @@ import pytest
 from zebrajax import synthesize
 from zebrajax.formats import bop
 from zebrajax.rendering import annotate
-from zebrajax.rendering import synthesis
+from zebrajax.rendering import photo, scenes, synthesis
 
 CFG = synthesis.SynthConfig.from_defaults(width=320, height=240,
                              K=(300.0, 0.0, 160.0, 0.0, 300.0, 120.0, 0.0, 0.0, 1.0),
@@ -106,11 +106,11 @@ def test_deterministic_and_resumable(synth, tmp_path):
 
 def test_poses_cover_the_view_sphere():
     rng = np.random.default_rng(0)
-    zs = np.array([synthesis._random_rotation(rng)[2] for _ in range(4000)])  # camera axis in model
+    zs = np.array([scenes.random_rotation(rng)[2] for _ in range(4000)])  # camera axis in model
     # Uniform rotations: the viewing direction is uniform on the sphere, so each coordinate of it is
     # uniform on [-1, 1] (Archimedes): mean 0, variance 1/3.
     assert abs(zs.mean()) < 0.03 and zs.var(axis=0) == pytest.approx(np.full(3, 1 / 3), abs=0.03)
-    R = synthesis._random_rotation(rng)
+    R = scenes.random_rotation(rng)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
     assert np.linalg.det(R) == pytest.approx(1.0)
 
@@ -134,12 +134,12 @@ def test_backgrounds_never_depend_on_what_is_installed(monkeypatch, tmp_path):
     import sys
 
 
-    assert synthesis._natural_images("") == []  # procedural only, whether or not scikit-image is here
+    assert photo.natural_images("") == []  # procedural only, whether or not scikit-image is here
     monkeypatch.setitem(sys.modules, "skimage", None)  # as on a machine without it
-    assert synthesis._natural_images("") == []
+    assert photo.natural_images("") == []
     with pytest.raises(ImportError, match="scikit-image"):
-        synthesis._natural_images("skimage")
+        photo.natural_images("skimage")
     with pytest.raises(FileNotFoundError, match="not found"):
-        synthesis._natural_images(str(tmp_path / "nope"))
+        photo.natural_images(str(tmp_path / "nope"))
     with pytest.raises(ValueError, match="no readable images"):
-        synthesis._natural_images(str(tmp_path))
+        photo.natural_images(str(tmp_path))

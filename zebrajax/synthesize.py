@@ -2,6 +2,8 @@
 
     python -m zebrajax.synthesize --models BOP/lmo/models --out synth/lmo --images 2000
     python -m zebrajax.synthesize --demo --out synth/demo --images 200     # built-in objects
+    python -m zebrajax.synthesize --models BOP/lmo/models --out synth/lmo --images 2000 \
+        --views table --set distractors=6 occluders=2 random_materials=true camera_effects=true
 
 See :mod:`zebrajax.rendering.synthesis` for what is written and how runs resume.
 """
@@ -39,8 +41,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backgrounds", default="",
                    help="folder of background images, or 'skimage' (its sample photos); "
                         "default: procedural backgrounds only")
-    p.add_argument("--views", choices=["sphere", "upper"], default="sphere",
-                   help="uniform rotations, or views from the upper hemisphere (objects upright)")
+    p.add_argument("--views", choices=["sphere", "upper", "table"], default="sphere",
+                   help="uniform rotations, views from the upper hemisphere (objects upright), "
+                        "or table-top scenes (zebrajax.rendering.scenes)")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="any other field of the config's synthetic section, e.g. distractors=6 "
+                        "occluders=2 camera_effects=true distance=500,1300")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--backend", default=None, choices=["egl", "osmesa"])
     args = p.parse_args(argv)
@@ -57,10 +63,13 @@ def main(argv: list[str] | None = None) -> int:
                "backgrounds": args.backgrounds, "views": args.views, "workers": args.workers}
     objects = {int(x) for x in args.objects.split(",") if x.strip()} or None
     try:
-        cfg = SynthConfig(**section)
+        fields = config.base().synthetic
+        fields.update(section)
+        config.apply_overrides(fields, args.set)
+        cfg = SynthConfig(**fields)
         stats = synthesize(cfg, args.out, args.images, args.split, args.seed, objects,
                            args.backend)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, KeyError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"{stats['images']} images in {os.path.join(args.out, args.split)}: "

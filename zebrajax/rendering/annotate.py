@@ -85,12 +85,21 @@ class SceneAnnotator:
                 self._large.add_mask_model(key, v, f)
         return self._large
 
-    def annotate(self, keys: list, Rs: list, ts: list, K: np.ndarray) -> list[dict]:
-        """Per instance: {"mask", "mask_visib", "depth", "gt_info"} (gt_info as in BOP's JSON)."""
+    def annotate(self, keys: list, Rs: list, ts: list, K: np.ndarray,
+                 scene_depth: np.ndarray | None = None, tolerance: float = 2.0) -> list[dict]:
+        """Per instance: {"mask", "mask_visib", "depth", "gt_info"} (gt_info as in BOP's JSON).
+
+        ``scene_depth`` (H, W) mm, the depth of everything in the image (also surfaces that are
+        not annotated objects: a table, distractors), hides an object's pixel wherever it lies
+        more than ``tolerance`` mm behind it, as the BOP toolkit's visibility test with a
+        depth image does."""
         K = np.asarray(K, np.float64)
         poses = [pose_matrix(R, t) for R, t in zip(Rs, ts)]
         depths = [self.renderer.render_depth(k, T[:3, :3], T[:3, 3], K) for k, T in zip(keys, poses)]
         visib = visible_masks(depths)
+        if scene_depth is not None:
+            front = np.where(scene_depth > 0, scene_depth, np.inf) + tolerance
+            visib = [mv & (d <= front) for mv, d in zip(visib, depths)]
         out = []
         for key, T, depth, mv in zip(keys, poses, depths, visib):
             mask = depth > 0

@@ -30,7 +30,7 @@ from tqdm import tqdm
 from zebrajax.formats import bop, codemap
 from zebrajax.rendering.annotate import SceneAnnotator
 from zebrajax.rendering.renderer import Renderer
-from zebrajax.surface import encoding, meshes
+from zebrajax.surface import encoding, meshes, symmetry
 from zebrajax.surface.folder import output_path
 
 _WORKER: dict = {}  # per worker process: renderers and loaded models (see _init_worker)
@@ -48,6 +48,9 @@ class ImageTask:
     instances: tuple  # (gt_id, obj_id, R 9 floats, t 3 floats)
     code_gt_ids: tuple  # gt ids that get a code map
     need_masks: bool
+    # (gt_id, R 9 floats, t 3 floats): the poses code maps are rendered at where they differ
+    # from the ground truth (symmetry-aware labels: the canonical pose)
+    code_poses: tuple = ()
 
 
 def _sha256(path: str) -> str:
@@ -106,11 +109,13 @@ def render_image(task: ImageTask) -> int:
              task.instances}
     if task.code_gt_ids:
         r = _code_renderer(task.size)
+        code_pose = {g: (np.asarray(R).reshape(3, 3), np.asarray(t)) for g, R, t in task.code_poses}
         for gt_id in task.code_gt_ids:
             path = _code_path(task, gt_id)
             if os.path.exists(path):
                 continue
             obj_id, R, t = by_gt[gt_id]
+            R, t = code_pose.get(gt_id, (R, t))
             if not r.has(obj_id):
                 enc = encoding.load(_WORKER["encodings"][obj_id])
                 r.add_code_model(obj_id, enc.vertices, enc.faces, enc.face_codes)
@@ -152,11 +157,16 @@ def _scene_image_size(scene: str, fallback: tuple[int, int] | None) -> tuple[int
 
 
 def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=None,
-         scenes=None) -> tuple[list[ImageTask], dict[int, str]]:
-    """All image tasks of a split (finished ones included) and the encodings they use."""
+         scenes=None, symmetry_aware: bool = False) -> tuple[list[ImageTask], dict[int, str]]:
+    """All image tasks of a split (finished ones included) and the encodings they use.
+    ``symmetry_aware``: code maps of symmetric objects from their canonical poses
+    (:mod:`zebrajax.surface.symmetry`)."""
     models_dir = os.path.join(dataset_root, "models")
     if not os.path.isdir(models_dir):
         raise FileNotFoundError(f"expected BOP models folder not found: {models_dir}")
+    infos = {}
+    if symmetry_aware:
+        infos = bop.load_models_info(os.path.join(models_dir, "models_info.json"))
     fallback = None
     cam_path = os.path.join(dataset_root, "camera.json")
     if os.path.isfile(cam_path):
@@ -176,7 +186,7 @@ def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=No
             if im_id not in cams:
                 raise ValueError(f"{os.path.join(scene, 'scene_camera.json')}: no camera for image {im_id}")
             insts = gts[im_id]
-            code_ids = []
+            code_ids, code_poses = [], []
             for gt_id, g in enumerate(insts):
                 if objects is not None and g.obj_id not in objects:
                     continue
@@ -188,6 +198,10 @@ def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=No
                             f"python -m zebrajax.encode --models {models_dir} --out {codes_dir}")
                     encodings[g.obj_id] = path
                 code_ids.append(gt_id)
+                info = infos.get(g.obj_id)
+                if info is not None and info.is_symmetric:
+                    R, t = symmetry.canonical_pose(g.R, g.t, info)
+                    code_poses.append((gt_id, tuple(R.reshape(-1).tolist()), tuple(t.tolist())))
             need_masks = not all(
                 os.path.exists(bop.mask_path(scene, im_id, gt_id, v))
                 for gt_id in range(len(insts)) for v in (False, True))
@@ -203,18 +217,21 @@ def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=No
                 tuple(cams[im_id].K.reshape(-1).tolist()),
                 tuple((gt_id, g.obj_id, tuple(g.R.reshape(-1).tolist()), tuple(g.t.tolist()))
                       for gt_id, g in enumerate(insts)),
-                tuple(code_ids), need_masks))
+                tuple(code_ids), need_masks, tuple(code_poses)))
     return tasks, encodings
 
 
-def _check_manifest(out_dir: str, encodings: dict[int, str]) -> None:
-    """Record the encodings used; refuse to mix labels of different encodings."""
+def _check_manifest(out_dir: str, encodings: dict[int, str], symmetry_aware: bool = False) -> None:
+    """Record the encodings used; refuse to mix labels of different encodings, or
+    symmetry-aware labels with plain ones."""
     path = os.path.join(out_dir, "encodings.json")
     current = {}
     for obj_id, p in sorted(encodings.items()):
         with np.load(p, allow_pickle=False) as z:
             current[str(obj_id)] = {"file": os.path.abspath(p), "sha256": _sha256(p),
                                     "bits": int(z["bits"]), "seed": int(z["seed"])}
+        if symmetry_aware:
+            current[str(obj_id)]["symmetry_aware"] = True
     previous = {}
     if os.path.isfile(path):
         previous = bop.load_json(path)
@@ -223,6 +240,10 @@ def _check_manifest(out_dir: str, encodings: dict[int, str]) -> None:
                 raise ValueError(
                     f"{path}: labels of obj {k} were rendered from another encoding "
                     f"({previous[k]['file']}); delete {out_dir} or use another --out")
+            if k in previous and previous[k].get("symmetry_aware", False) != symmetry_aware:
+                raise ValueError(
+                    f"{path}: labels of obj {k} were rendered with symmetry_aware="
+                    f"{not symmetry_aware}; delete {out_dir} or use another --out")
     previous.update(current)
     os.makedirs(out_dir, exist_ok=True)
     tmp = path + ".tmp"
@@ -233,12 +254,13 @@ def _check_manifest(out_dir: str, encodings: dict[int, str]) -> None:
 
 def run(dataset_root: str, split: str, codes_dir: str | None = None, out_dir: str | None = None,
         objects=None, scenes=None, workers: int = 1, backend: str | None = None,
-        progress: bool = True) -> dict:
-    """Render every missing label of a split; returns counts."""
+        progress: bool = True, symmetry_aware: bool = False) -> dict:
+    """Render every missing label of a split; returns counts.  ``symmetry_aware``: see
+    :func:`plan` (the labels go to their own folder: the default ``out_dir`` gets ``_sym``)."""
     codes_dir = codes_dir or os.path.join(dataset_root, "zebrajax_codes")
-    out_dir = out_dir or os.path.join(dataset_root, f"{split}_codes")
-    tasks, encodings = plan(dataset_root, split, codes_dir, out_dir, objects, scenes)
-    _check_manifest(out_dir, encodings)
+    out_dir = out_dir or os.path.join(dataset_root, f"{split}_codes" + ("_sym" if symmetry_aware else ""))
+    tasks, encodings = plan(dataset_root, split, codes_dir, out_dir, objects, scenes, symmetry_aware)
+    _check_manifest(out_dir, encodings, symmetry_aware)
     todo = [t for t in tasks if not all(os.path.exists(p) for p in _outputs(t))]
     stats = {"images": len(tasks), "skipped": len(tasks) - len(todo), "files": 0}
     init = (os.path.join(dataset_root, "models"), encodings, backend)

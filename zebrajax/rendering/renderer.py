@@ -31,6 +31,22 @@ from zebrajax.rendering.gl import load_pyrender
 PIXEL_CENTERS = ("opencv", "bop", "opengl")
 
 
+@dataclasses.dataclass(frozen=True)
+class Prop:
+    """A mesh drawn in one RGB render only (a table top, a distractor): vertices (N, 3) mm in
+    its own frame, faces (F, 3), ``pose`` (4, 4) to the camera; coloured per vertex
+    (``vertex_colors`` (N, 3) uint8), or by ``uv`` (N, 2) into ``texture`` (H, W, 3) uint8."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    pose: np.ndarray
+    vertex_colors: np.ndarray | None = None
+    uv: np.ndarray | None = None
+    texture: np.ndarray | None = None
+    metallic: float = 0.0
+    roughness: float = 0.8
+
+
 @dataclasses.dataclass
 class _Model:
     mesh: object  # pyrender.Mesh, uploaded once
@@ -106,30 +122,43 @@ class Renderer:
             self._add(key, mesh, np.asarray(texture_mesh.vertices))
             return
         tm = trimesh.Trimesh(vertices, faces, process=False)
+        mesh = self._pr.Mesh([self._shaded_primitive(tm, vertex_colors, metallic, roughness)])
+        self._add(key, mesh, tm.vertices)
+
+    def _shaded_primitive(self, tm, vertex_colors=None, metallic=0.0, roughness=0.7,
+                          uv=None, texture=None):
+        """A lit primitive of a trimesh: per-vertex colours (N, 3) uint8, or ``uv`` (N, 2) into
+        ``texture`` (H, W, 3) uint8, or a flat light grey."""
         if vertex_colors is None:
             colors = np.full((len(tm.vertices), 4), 0.7, np.float32)
         else:
             vc = np.asarray(vertex_colors, np.float32)[:, :3] / 255.0
             colors = np.concatenate([vc, np.ones((len(vc), 1), np.float32)], 1)
+        tex = None
+        if texture is not None:
+            tex = self._pr.Texture(source=np.ascontiguousarray(texture, np.uint8),
+                                   source_channels="RGB")
+            colors = None
         # A primitive built by hand: pyrender's from_trimesh drops vertex colours whenever a
         # material is given, and its default vertex-colour material is alpha-blended.
         material = self._pr.MetallicRoughnessMaterial(
             metallicFactor=metallic, roughnessFactor=roughness,
-            baseColorFactor=[1.0, 1.0, 1.0, 1.0], alphaMode="OPAQUE")
-        prim = self._pr.Primitive(
+            baseColorFactor=[1.0, 1.0, 1.0, 1.0], alphaMode="OPAQUE", baseColorTexture=tex)
+        return self._pr.Primitive(
             positions=np.asarray(tm.vertices, np.float32),
             normals=np.asarray(tm.vertex_normals, np.float32),
+            texcoord_0=None if uv is None else np.asarray(uv, np.float32),
             indices=np.asarray(tm.faces, np.uint32), color_0=colors, material=material, mode=4)
-        mesh = self._pr.Mesh([prim])
-        self._add(key, mesh, tm.vertices)
 
     # ------------------------------------------------------------------ rendering
 
-    def _set_camera(self, K: np.ndarray, poses: list[np.ndarray], keys: list) -> bool:
+    def _set_camera(self, K: np.ndarray, poses: list[np.ndarray], keys: list,
+                    props: tuple = ()) -> bool:
         """Place the camera; near/far from the posed vertices. False if nothing is in front."""
         zmin, zmax = np.inf, -np.inf
-        for key, T in zip(keys, poses):
-            z = self._models[key].vertices @ T[2, :3] + T[2, 3]
+        posed = [(self._models[key].vertices, T) for key, T in zip(keys, poses)]
+        for vertices, T in posed + [(p.vertices, p.pose) for p in props]:
+            z = vertices @ T[2, :3] + T[2, 3]
             zmin, zmax = min(zmin, float(z.min())), max(zmax, float(z.max()))
         if not zmax > 0:
             return False
@@ -146,7 +175,8 @@ class Renderer:
         self._scene.add_node(self._camera_node)
         return True
 
-    def _render(self, keys: list, poses: list[np.ndarray], K: np.ndarray, flags: int):
+    def _render(self, keys: list, poses: list[np.ndarray], K: np.ndarray, flags: int,
+                props: tuple = ()):
         for key in keys:
             if key not in self._models:
                 raise KeyError(f"object {key!r} is not registered in this renderer")
@@ -171,7 +201,7 @@ class Renderer:
             m.mesh.is_visible = n > 0
             for node in m.nodes[n:]:
                 self._scene.set_pose(node, parked)
-        if not self._set_camera(K, poses, keys):
+        if not self._set_camera(K, poses, keys, props):
             return None
         return self._renderer.render(self._scene, flags=flags)
 
@@ -200,44 +230,73 @@ class Renderer:
         return out.astype(np.float32)
 
     def render_rgb(self, keys: list, poses: list[np.ndarray], K: np.ndarray, lights=(),
-                   ambient=(0.3, 0.3, 0.3)):
+                   ambient=(0.3, 0.3, 0.3), props: tuple = (), materials: dict | None = None):
         """Shaded RGB and depth of several objects together.
 
         Args:
           keys: registered colour models; poses: (4, 4) model -> camera, mm.
-          lights: (kind, colour (3,), intensity, direction (3,)) tuples; the direction is the one
-            the light travels, in the OpenCV camera frame ((0, 0, 1) is a head light); kind
-            "directional" or "point" (point lights sit at ``-direction * 1000`` mm).
+          lights: (kind, colour (3,), intensity, vector (3,)) tuples in the OpenCV camera frame:
+            kind "directional" (the vector is the direction the light travels; (0, 0, 1) is a
+            head light), "point" (the light sits at ``-vector * 1000`` mm) or "point_at" (the
+            vector is the light's position, mm).
           ambient: ambient light colour.
+          props: :class:`Prop` meshes drawn for this image only (a table, distractors); they
+            cover the objects in the RGB and the depth like any other surface.
+          materials: {key: (metallic, roughness)} for this image (default: as registered).
         Returns:
           rgb (H, W, 3) uint8, depth (H, W) float32 mm.
         """
+        import trimesh
+
         for node in self._lights:
             self._scene.remove_node(node)
         self._lights = []
-        for kind, colour, intensity, direction in lights:
-            d = np.asarray(direction, np.float64)
-            d = d / np.linalg.norm(d)
-            pose = _look_along(d)
-            if kind == "directional":
-                light = self._pr.DirectionalLight(color=colour, intensity=intensity)
-            elif kind == "point":
+        for kind, colour, intensity, vector in lights:
+            d = np.asarray(vector, np.float64)
+            if kind == "point_at":
+                pose = np.eye(4)
+                pose[:3, 3] = d
                 light = self._pr.PointLight(color=colour, intensity=intensity)
-                pose[:3, 3] = -d * 1000.0
             else:
-                raise ValueError(f"light kind must be 'directional' or 'point', got {kind!r}")
+                d = d / np.linalg.norm(d)
+                pose = _look_along(d)
+                if kind == "directional":
+                    light = self._pr.DirectionalLight(color=colour, intensity=intensity)
+                elif kind == "point":
+                    light = self._pr.PointLight(color=colour, intensity=intensity)
+                    pose[:3, 3] = -d * 1000.0
+                else:
+                    raise ValueError("light kind must be 'directional', 'point' or 'point_at', "
+                                     f"got {kind!r}")
             # The scene's world frame is the OpenCV camera frame: no axis flip for lights.
             node = self._pr.Node(light=light, matrix=pose)
             self._scene.add_node(node)
             self._lights.append(node)
+        saved = {}
+        for key, (metallic, roughness) in (materials or {}).items():
+            for prim in self._models[key].mesh.primitives:
+                m = prim.material
+                saved.setdefault(key, []).append((m, m.metallicFactor, m.roughnessFactor))
+                m.metallicFactor, m.roughnessFactor = float(metallic), float(roughness)
+        prop_nodes = []
+        for p in props:
+            tm = trimesh.Trimesh(p.vertices, p.faces, process=False)
+            prim = self._shaded_primitive(tm, p.vertex_colors, p.metallic, p.roughness, p.uv,
+                                          p.texture)
+            node = self._pr.Node(mesh=self._pr.Mesh([prim]), matrix=np.asarray(p.pose, np.float64))
+            self._scene.add_node(node)
+            prop_nodes.append(node)
         self._scene.ambient_light = np.asarray(ambient, np.float64)
         try:
-            out = self._render(list(keys), list(poses), K, self._pr.RenderFlags.NONE)
+            out = self._render(list(keys), list(poses), K, self._pr.RenderFlags.NONE, props)
         finally:
             self._scene.ambient_light = np.ones(3)
-            for node in self._lights:
+            for node in self._lights + prop_nodes:  # removed props are freed from the GPU
                 self._scene.remove_node(node)
             self._lights = []
+            for entries in saved.values():
+                for m, metallic, roughness in entries:
+                    m.metallicFactor, m.roughnessFactor = metallic, roughness
         if out is None:
             return (np.zeros((self.height, self.width, 3), np.uint8),
                     np.zeros((self.height, self.width), np.float32))

@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from zebrajax import config
 from zebrajax.formats import bop, codemap
+from zebrajax.rendering import photo, scenes
 from zebrajax.rendering.annotate import SceneAnnotator
 from zebrajax.rendering.renderer import Renderer, pose_matrix
 from zebrajax.surface import demo as demo_lib
@@ -66,7 +67,15 @@ class SynthConfig:
     spread: float  # std of object centres around the scene centre / image size
     workers: int  # rendering processes (the images do not depend on it)
     backgrounds: str  # "" procedural; a folder of images; "skimage": its sample photos
-    views: str  # "sphere": uniform rotations; "upper": from above (elevation 15-85 deg)
+    views: str  # "sphere": uniform rotations; "upper": from above; "table": table-top scenes
+    distance: tuple  # table: camera to the point looked at, (min, max) mm
+    elevation: tuple  # table: camera elevation over the table, (min, max) deg
+    table_radius: float  # table: objects stand within this radius (mm) of that point
+    tilt: float  # table: objects lean by up to this many degrees
+    distractors: int  # table: up to this many random primitives around the objects
+    occluders: int  # table: up to this many primitives between the camera and an object
+    random_materials: bool  # per-image metallic / roughness of every surface
+    camera_effects: bool  # white balance, exposure, blur, sensor noise, JPEG (else mild noise)
     rgb_format: str  # "jpg" or "png"
     jpg_quality: int
     images_per_scene: int
@@ -77,6 +86,21 @@ class SynthConfig:
             raise ValueError(f"synthetic.K must be 9 numbers (or empty), got {self.K}")
         if self.views not in VIEWS:
             raise ValueError(f"synthetic.views must be one of {VIEWS}, got {self.views!r}")
+        for name in ("distance", "elevation"):
+            v = tuple(float(x) for x in getattr(self, name))
+            object.__setattr__(self, name, v)
+            if len(v) != 2 or not v[0] <= v[1]:
+                raise ValueError(f"synthetic.{name} must be (min, max) with min <= max, got {v}")
+        if self.distance[0] <= 0:
+            raise ValueError(f"synthetic.distance must be positive (mm), got {self.distance}")
+        if not (-10.0 <= self.elevation[0] and self.elevation[1] <= 90.0):
+            raise ValueError(f"synthetic.elevation must lie in [-10, 90] deg, got {self.elevation}")
+        if self.distractors < 0 or self.occluders < 0:
+            raise ValueError(f"synthetic.distractors ({self.distractors}) and occluders "
+                             f"({self.occluders}) must be >= 0")
+        if (self.distractors or self.occluders) and self.views != "table":
+            raise ValueError("synthetic.distractors and occluders stand on the table: they need "
+                             f"views='table', got views={self.views!r}")
         if self.rgb_format not in ("jpg", "png"):
             raise ValueError(f"synthetic.rgb_format must be jpg or png, got {self.rgb_format!r}")
         if not 1 <= self.min_objects <= self.max_objects:
@@ -110,192 +134,24 @@ class SynthConfig:
                 "max_objects": self.max_objects, "min_size": self.min_size,
                 "max_size": self.max_size, "spread": self.spread, "rgb_format": self.rgb_format,
                 "jpg_quality": self.jpg_quality, "images_per_scene": self.images_per_scene,
-                "background_dir": self.backgrounds, "views": self.views}
+                "background_dir": self.backgrounds, "views": self.views, **self._new_fields()}
 
-
-VIEWS = ("sphere", "upper")
-
-
-# --------------------------------------------------------------------------------------------
-# Backgrounds and noise.
-# --------------------------------------------------------------------------------------------
-
-
-def _value_noise(rng, h, w, octaves=4) -> np.ndarray:
-    out = np.zeros((h, w, 3), np.float32)
-    amp, total = 1.0, 0.0
-    for o in range(octaves):
-        cells = 2 ** (o + 2)
-        grid = rng.random((cells, cells, 3)).astype(np.float32)
-        out += amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
-        total += amp
-        amp *= 0.5
-    return np.clip(out / total, 0, 1)
-
-
-def procedural_background(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
-    """(H, W, 3) uint8: one of gradient, value noise, clutter of shapes, stripes/checker."""
-    kind = rng.integers(4)
-    base = rng.random(3)
-    if kind == 0:  # linear gradient between two colours
-        a, b = rng.random(3), rng.random(3)
-        ang = rng.uniform(0, 2 * np.pi)
-        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-        s = (np.cos(ang) * xx / w + np.sin(ang) * yy / h)
-        s = (s - s.min()) / max(np.ptp(s), 1e-6)
-        img = a[None, None] * (1 - s[..., None]) + b[None, None] * s[..., None]
-    elif kind == 1:  # coloured value noise
-        img = 0.5 * base[None, None] + 0.5 * _value_noise(rng, h, w)
-    elif kind == 2:  # clutter of random rectangles and circles
-        img = np.tile(base[None, None], (h, w, 1)).astype(np.float32)
-        for _ in range(int(rng.integers(15, 60))):
-            col = tuple(float(c) for c in rng.random(3))
-            x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
-            r = int(rng.integers(5, max(6, min(h, w) // 4)))
-            if rng.random() < 0.5:
-                cv2.circle(img, (x, y), r, col, -1)
-            else:
-                cv2.rectangle(img, (x - r, y - r // 2), (x + r, y + r // 2), col, -1)
-    else:  # stripes or a checkerboard
-        yy, xx = np.mgrid[0:h, 0:w]
-        period = int(rng.integers(8, 80))
-        if rng.random() < 0.5:
-            pattern = ((xx // period + yy // period) % 2).astype(np.float32)
-        else:
-            pattern = ((xx * np.cos(rng.uniform(0, np.pi)) + yy * np.sin(rng.uniform(0, np.pi)))
-                       // period % 2).astype(np.float32)
-        a, b = rng.random(3), rng.random(3)
-        img = a[None, None] * (1 - pattern[..., None]) + b[None, None] * pattern[..., None]
-    return (np.clip(img, 0, 1) * 255).astype(np.uint8)
-
-
-SKIMAGE_BACKGROUNDS = "skimage"  # background_dir value: scikit-image's sample photos
-
-
-def _natural_images(background_dir: str) -> list[np.ndarray]:
-    """Natural background images: none for "" (procedural backgrounds only), scikit-image's
-    sample photos for ``"skimage"`` (an error where it is not installed), else every image of
-    the folder ``background_dir``.  Never a silent choice: the same config gives the same data
-    on every machine."""
-    if not background_dir:
-        return []
-    out = []
-    if background_dir == SKIMAGE_BACKGROUNDS:
-        try:
-            from skimage import data as skdata
-        except ImportError:
-            raise ImportError("backgrounds 'skimage' needs scikit-image (pip install "
-                              "scikit-image), or give a folder of images") from None
-        for name in ("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry",
-                     "hubble_deep_field"):
-            img = np.asarray(getattr(skdata, name)())
-            out.append(img[:, :, :3].astype(np.uint8))
+    def _new_fields(self) -> dict:
+        """The fields added with table-top scenes, recorded only where they are used, so that
+        splits written before them still resume."""
+        out = {}
+        if self.views == "table":
+            out.update(distance=list(self.distance), elevation=list(self.elevation),
+                       table_radius=self.table_radius, tilt=self.tilt,
+                       distractors=self.distractors, occluders=self.occluders)
+        if self.random_materials:
+            out["random_materials"] = True
+        if self.camera_effects:
+            out["camera_effects"] = True
         return out
-    if not os.path.isdir(background_dir):
-        raise FileNotFoundError(f"--backgrounds folder not found: {background_dir}")
-    for name in sorted(os.listdir(background_dir)):
-        if name.lower().endswith((".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")):
-            img = cv2.imread(os.path.join(background_dir, name), cv2.IMREAD_COLOR)
-            if img is not None:
-                out.append(img[:, :, ::-1].copy())
-    if not out:
-        raise ValueError(f"--backgrounds folder has no readable images: {background_dir}")
-    return out
 
 
-def random_background(rng, h, w, natural: list[np.ndarray]) -> np.ndarray:
-    """A procedural background, or (half the time when available) a random crop of a natural one."""
-    if natural and rng.random() < 0.5:
-        img = natural[int(rng.integers(len(natural)))]
-        ih, iw = img.shape[:2]
-        scale = max(h / ih, w / iw) * rng.uniform(1.0, 2.0)
-        img = cv2.resize(img, (int(np.ceil(iw * scale)), int(np.ceil(ih * scale))))
-        y0 = int(rng.integers(0, img.shape[0] - h + 1))
-        x0 = int(rng.integers(0, img.shape[1] - w + 1))
-        out = img[y0:y0 + h, x0:x0 + w]
-        if rng.random() < 0.5:
-            out = out[:, ::-1]
-        return np.ascontiguousarray(out)
-    return procedural_background(rng, h, w)
-
-
-def photometric_noise(rng, img: np.ndarray) -> np.ndarray:
-    """Brightness/contrast jitter, optional slight blur, Gaussian sensor noise."""
-    x = img.astype(np.float32)
-    x = (x - 128.0) * rng.uniform(0.8, 1.2) + 128.0 + rng.uniform(-20, 20)
-    if rng.random() < 0.3:
-        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.0))
-    x += rng.normal(0.0, rng.uniform(0.0, 6.0), x.shape)
-    return np.clip(x, 0, 255).astype(np.uint8)
-
-
-# --------------------------------------------------------------------------------------------
-# Scenes.
-# --------------------------------------------------------------------------------------------
-
-
-def _random_rotation(rng) -> np.ndarray:
-    """Uniform on SO(3) (Shoemake's quaternion method)."""
-    u1, u2, u3 = rng.random(3)
-    q = np.array([np.sqrt(1 - u1) * np.sin(2 * np.pi * u2), np.sqrt(1 - u1) * np.cos(2 * np.pi * u2),
-                  np.sqrt(u1) * np.sin(2 * np.pi * u3), np.sqrt(u1) * np.cos(2 * np.pi * u3)])
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def _upper_view_rotation(rng) -> np.ndarray:
-    """Model -> camera rotation seen from the upper hemisphere of the model (z up): elevation
-    U[15, 85] deg, azimuth U[0, 360), roll U[-15, 15] deg about the optical axis."""
-    el = np.radians(rng.uniform(15, 85))
-    az = rng.uniform(0, 2 * np.pi)
-    roll = np.radians(rng.uniform(-15, 15))
-    d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])  # to the camera
-    z = -d  # the optical axis, in model coordinates
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)  # image "down" is model -z (roughly)
-    R = np.stack([x, y, z])  # rows: camera axes in model coordinates
-    c, s = np.cos(roll), np.sin(roll)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ R
-
-
-def sample_scene(rng, obj_ids: list[int], diameters: dict[int, float], cfg: SynthConfig):
-    """Objects and poses of one image: list of (obj_id, R (3, 3), t (3,) mm)."""
-    K = cfg.intrinsics()
-    n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
-    replace = n > len(obj_ids)
-    chosen = rng.choice(obj_ids, size=n, replace=replace)
-    f = 0.5 * (K[0, 0] + K[1, 1])
-    side = min(cfg.width, cfg.height)
-    cu = cfg.width * rng.uniform(0.35, 0.65)
-    cv = cfg.height * rng.uniform(0.35, 0.65)
-    out = []
-    for obj_id in chosen:
-        size = rng.uniform(cfg.min_size, cfg.max_size) * side  # px
-        z = f * diameters[int(obj_id)] / size
-        u = cu + rng.normal(0, cfg.spread) * cfg.width
-        v = cv + rng.normal(0, cfg.spread) * cfg.height
-        x = (u - K[0, 2]) * z / K[0, 0]
-        y = (v - K[1, 2]) * z / K[1, 1]
-        R = _upper_view_rotation(rng) if cfg.views == "upper" else _random_rotation(rng)
-        out.append((int(obj_id), R, np.array([x, y, z])))
-    return out
-
-
-def sample_lights(rng):
-    lights = []
-    for _ in range(int(rng.integers(1, 4))):
-        d = rng.normal(size=3)
-        d[2] = abs(d[2]) + 0.3  # travelling into the scene, away from the camera
-        tint = 1.0 - 0.35 * rng.random(3)
-        kind = "directional" if rng.random() < 0.6 else "point"
-        intensity = rng.uniform(1.5, 5.0) if kind == "directional" else rng.uniform(2e6, 8e6)
-        lights.append((kind, tint, intensity, d))
-    ambient = tuple(rng.uniform(0.1, 0.5) * (1.0 - 0.2 * rng.random(3)))
-    return lights, ambient
+VIEWS = ("sphere", "upper", "table")
 
 
 def _init_worker(models_dir: str, obj_ids: list[int], cfg: SynthConfig, backend: str | None) -> None:
@@ -303,6 +159,7 @@ def _init_worker(models_dir: str, obj_ids: list[int], cfg: SynthConfig, backend:
     rgb = Renderer(cfg.width, cfg.height, backend=backend, pixel_center="opencv")
     # Masks in the RGB's own pixel convention, so rgb, depth, masks and code maps align exactly.
     ann = SceneAnnotator(cfg.width, cfg.height, backend=backend, pixel_center="opencv")
+    shapes = {}
     for obj_id in obj_ids:
         path = bop.model_path(models_dir, obj_id)
         m = meshes.load_mesh(path)
@@ -310,10 +167,30 @@ def _init_worker(models_dir: str, obj_ids: list[int], cfg: SynthConfig, backend:
         tex = _textured(path)
         colors = m.vertex_colors
         if tex is None and colors is None:
-            shade = np.random.default_rng(obj_id).uniform(90, 200, 3).astype(np.uint8)
-            colors = np.tile(shade, (m.num_vertices, 1))
+            colors = np.tile(untextured_colour(obj_id), (m.num_vertices, 1))
         rgb.add_color_model(obj_id, m.vertices, m.faces, colors, texture_mesh=tex)
-    _WORKER.update(rgb=rgb, ann=ann, cfg=cfg, natural=_natural_images(cfg.backgrounds))
+        shapes[obj_id] = scenes.Shape.of(m.vertices)
+    _WORKER.update(rgb=rgb, ann=ann, cfg=cfg, shapes=shapes,
+                   natural=photo.natural_images(cfg.backgrounds))
+
+
+def untextured_colour(obj_id: int) -> np.ndarray:
+    """(3,) uint8: the flat grey-ish colour a model without vertex colours or texture gets."""
+    return np.random.default_rng(obj_id).uniform(90, 200, 3).astype(np.uint8)
+
+
+def check_colours(models_dir: str, obj_ids: list[int]) -> list[str]:
+    """One message per model that has neither vertex colours nor a texture (it is rendered in
+    :func:`untextured_colour`, which no camera will see: train on such a model only if the real
+    object is uniformly coloured too)."""
+    out = []
+    for obj_id in obj_ids:
+        path = bop.model_path(models_dir, obj_id)
+        if meshes.load_mesh(path).vertex_colors is None and _textured(path) is None:
+            rgb = untextured_colour(obj_id).tolist()
+            out.append(f"{path}: no vertex colours or texture; rendered in the flat colour "
+                       f"RGB {rgb} instead")
+    return out
 
 
 def _textured(path: str):
@@ -334,15 +211,24 @@ def synthesize_image(args) -> tuple[int, int, list, dict, list]:
     cfg: SynthConfig = _WORKER["cfg"]
     rng = np.random.default_rng([seed, index])
     K = cfg.intrinsics()
-    insts = sample_scene(rng, obj_ids, diameters, cfg)
-    lights, ambient = sample_lights(rng)
+    if cfg.views == "table":
+        content = scenes.sample_table_scene(rng, obj_ids, _WORKER["shapes"], cfg, _WORKER["natural"])
+    else:
+        insts = scenes.sample_scene(rng, obj_ids, diameters, cfg)
+        lights, ambient = scenes.sample_lights(rng)
+        materials = ({o: (rng.uniform(0, 0.2), rng.uniform(0.35, 1.0)) for o, _, _ in insts}
+                     if cfg.random_materials else None)
+        content = scenes.Scene(insts, (), tuple(lights), ambient, materials)
+    insts = content.instances
     keys = [o for o, _, _ in insts]
     poses = [pose_matrix(R, t) for _, R, t in insts]
-    color, depth = _WORKER["rgb"].render_rgb(keys, poses, K, lights, ambient)
-    bg = random_background(rng, cfg.height, cfg.width, _WORKER["natural"])
+    color, depth = _WORKER["rgb"].render_rgb(keys, poses, K, content.lights, content.ambient,
+                                             content.props, content.materials)
+    bg = photo.random_background(rng, cfg.height, cfg.width, _WORKER["natural"])
     img = np.where((depth > 0)[..., None], color, bg)
-    img = photometric_noise(rng, img)
-    anns = _WORKER["ann"].annotate(keys, [R for _, R, _ in insts], [t for _, _, t in insts], K)
+    img = photo.camera_effects(rng, img) if cfg.camera_effects else photo.photometric_noise(rng, img)
+    anns = _WORKER["ann"].annotate(keys, [R for _, R, _ in insts], [t for _, _, t in insts], K,
+                                   scene_depth=depth if content.props else None)
 
     ext = ".jpg" if cfg.rgb_format == "jpg" else ".png"
     params = [cv2.IMWRITE_JPEG_QUALITY, cfg.jpg_quality] if ext == ".jpg" else []
@@ -405,6 +291,9 @@ def synthesize(cfg: SynthConfig, out: str, images: int, split: str = "train_pbr"
             raise ValueError(f"{os.path.join(models_dir, 'models_info.json')}: no entry for obj {o}")
         if not os.path.isfile(bop.model_path(models_dir, o)):
             raise FileNotFoundError(f"expected model not found: {bop.model_path(models_dir, o)}")
+    if progress:
+        for message in check_colours(models_dir, obj_ids):
+            print(f"synthesize: {message}", file=sys.stderr)
     _copy_models(models_dir, os.path.join(out, "models"), obj_ids)
     K = cfg.intrinsics()
     _write_json(os.path.join(out, "camera.json"), {
@@ -412,7 +301,7 @@ def synthesize(cfg: SynthConfig, out: str, images: int, split: str = "train_pbr"
         "height": cfg.height, "depth_scale": DEPTH_SCALE})
     diameters = {o: info[o].diameter for o in obj_ids}
     record = {"seed": seed, "images": images, "objects": obj_ids, "config": cfg.scene_record(),
-              "natural_backgrounds": len(_natural_images(cfg.backgrounds)),
+              "natural_backgrounds": len(photo.natural_images(cfg.backgrounds)),
               "pixel_center": "opencv"}
     os.makedirs(os.path.join(out, split), exist_ok=True)
     rec_path = os.path.join(out, split, "synthesis.json")

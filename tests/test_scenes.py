@@ -1,0 +1,148 @@
+"""Table-top scenes, camera effects and occlusion by props: closed forms and invariants."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from zebrajax.formats import bop
+from zebrajax.rendering import annotate, photo, renderer, scenes, synthesis
+from zebrajax.surface import demo
+
+TABLE = synthesis.SynthConfig.from_defaults(
+    width=320, height=240, demo=True, views="table", min_objects=3, max_objects=3,
+    distractors=4, occluders=2, random_materials=True, camera_effects=True, images_per_scene=4)
+
+
+def _shapes():
+    return {o: scenes.Shape.of(demo.demo_mesh(o).vertices) for o in (1, 2, 3)}
+
+
+def test_look_at_closed_form():
+    eye, target = np.array([300.0, -400.0, 500.0]), np.array([10.0, 20.0, 0.0])
+    R, t = scenes.look_at(eye, target)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(R @ eye + t, 0, atol=1e-9)  # the camera centre
+    p = R @ target + t  # on the optical axis, at the distance
+    np.testing.assert_allclose(p[:2], 0, atol=1e-9)
+    assert p[2] == pytest.approx(np.linalg.norm(eye - target))
+    above = R @ (target + [0, 0, 100.0]) + t
+    assert above[1] < 0  # world up is image up (OpenCV y points down)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_table_scene_objects_rest_on_the_table_apart(seed):
+    shapes = _shapes()
+    cfg = dataclasses.replace(TABLE, max_objects=6)
+    s = scenes.sample_table_scene(np.random.default_rng(seed), [1, 2, 3], shapes, cfg)
+    T_cw = s.props[0].pose  # the table's pose is the world -> camera transform
+    R_cw, t_cw = T_cw[:3, :3], T_cw[:3, 3]
+    eye = -R_cw.T @ t_cw
+    # The camera: distance and elevation within the configured ranges (the optical axis meets
+    # the table at the point looked at).
+    axis = R_cw[2]
+    el = np.degrees(np.arcsin(-axis[2]))
+    assert cfg.elevation[0] - 1e-6 <= el <= cfg.elevation[1] + 1e-6
+    hit = eye + axis * (-eye[2] / axis[2])
+    assert cfg.distance[0] - 1e-6 <= np.linalg.norm(eye - hit) <= cfg.distance[1] + 1e-6
+    footprints = []
+    for obj_id, R, t in s.instances:
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+        world = (shapes[obj_id].points @ R.T + t - t_cw) @ R_cw  # camera -> world
+        assert world[:, 2].min() == pytest.approx(0.0, abs=1e-6)  # resting on z = 0
+        R_w = R_cw.T @ R
+        tilt = np.degrees(np.arccos(np.clip(R_w[2, 2], -1, 1)))  # model z against world z
+        assert tilt <= cfg.tilt + 1e-6
+        centre = R_cw.T @ (t - t_cw)
+        footprints.append((centre[:2], 0.85 * shapes[obj_id].radius))
+    for i, (a, ra) in enumerate(footprints):
+        for b, rb in footprints[:i]:
+            assert np.hypot(*(a - b)) >= ra + rb - 1e-6
+    assert 1 + 0 <= len(s.props) <= 1 + cfg.distractors + cfg.occluders
+    assert all(kind in ("point_at", "directional") for kind, *_ in s.lights)
+
+
+def test_table_scene_is_a_pure_function_of_the_seed():
+    a = scenes.sample_table_scene(np.random.default_rng(5), [1, 2, 3], _shapes(), TABLE)
+    b = scenes.sample_table_scene(np.random.default_rng(5), [1, 2, 3], _shapes(), TABLE)
+    for (oa, Ra, ta), (ob, Rb, tb) in zip(a.instances, b.instances):
+        assert oa == ob and np.array_equal(Ra, Rb) and np.array_equal(ta, tb)
+    assert len(a.props) == len(b.props)
+    assert all(np.array_equal(p.vertex_colors, q.vertex_colors) for p, q in
+               zip(a.props[1:], b.props[1:]))
+
+
+def test_kelvin_rgb():
+    np.testing.assert_allclose(photo.kelvin_rgb(6600), 1.0, atol=0.02)  # white
+    warm, cool = photo.kelvin_rgb(2700), photo.kelvin_rgb(10000)
+    assert warm[0] == 1.0 and warm[0] > warm[1] > warm[2]
+    assert cool[2] == 1.0 and cool[2] > cool[0]
+
+
+def test_camera_effects_are_seeded_and_change_the_image():
+    img = np.random.default_rng(0).integers(0, 256, (60, 80, 3)).astype(np.uint8)
+    a = photo.camera_effects(np.random.default_rng(1), img)
+    b = photo.camera_effects(np.random.default_rng(1), img)
+    assert a.shape == img.shape and a.dtype == np.uint8 and np.array_equal(a, b)
+    assert not np.array_equal(a, img)
+
+
+def test_props_occlude_the_objects_they_cover():
+    """The visible mask with a prop in front equals the object's own mask minus the pixels where
+    the prop, rendered alone, is nearer (an independent pair of renders)."""
+    m = demo.demo_mesh(1)
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    box = scenes._primitive(np.random.default_rng(0), 80.0, 40.0)
+    prop = renderer.Prop(np.asarray(box.vertices), np.asarray(box.faces),
+                         renderer.pose_matrix(np.eye(3), [10.0, 0.0, 300.0]))
+    R, t = np.eye(3), np.array([0.0, 0.0, 500.0])
+    with renderer.Renderer(320, 240) as r:
+        r.add_color_model(1, m.vertices, m.faces)
+        _, scene_depth = r.render_rgb([1], [renderer.pose_matrix(R, t)], K, props=(prop,))
+        _, prop_depth = r.render_rgb([], [], K, props=(prop,))
+    ann = annotate.SceneAnnotator(320, 240, pixel_center="opencv")
+    ann.add(1, m.vertices, m.faces)
+    a = ann.annotate([1], [R], [t], K, scene_depth=scene_depth)[0]
+    ann.close()
+    own = a["depth"]
+    expected = (own > 0) & ((prop_depth == 0) | (own <= prop_depth))
+    assert 0 < expected.sum() < (own > 0).sum()  # the box covers part of the object
+    np.testing.assert_array_equal(a["mask_visib"], expected)
+    assert a["gt_info"]["px_count_visib"] == expected.sum()
+
+
+def test_table_scenes_write_consistent_annotations(tmp_path):
+    synthesis.synthesize(TABLE, str(tmp_path), 4, seed=2, progress=False)
+    scene = tmp_path / "train_pbr" / "000000"
+    infos = bop.load_scene_gt_info(scene / "scene_gt_info.json")
+    cams = bop.load_scene_camera(scene / "scene_camera.json")
+    assert len(infos) == 4
+    covered = 0
+    for im_id, insts in infos.items():
+        depth = bop.load_depth(scene / "depth" / f"{im_id:06d}.png", cams[im_id].depth_scale)
+        assert (depth > 0).mean() > 0.3  # the table fills much of the image
+        for gt_id, i in enumerate(insts):
+            m = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, False))
+            mv = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, True))
+            assert not (mv & ~m).any() and i.px_count_visib == mv.sum()
+            covered += int((m & ~mv).sum())
+    assert covered > 0  # something (objects, distractors, occluders) hides some object
+
+
+def test_table_only_settings_are_checked():
+    with pytest.raises(ValueError, match="views='table'"):
+        dataclasses.replace(TABLE, views="upper")
+    with pytest.raises(ValueError, match="elevation"):
+        dataclasses.replace(TABLE, elevation=(10.0, 120.0))
+    with pytest.raises(ValueError, match="distance"):
+        dataclasses.replace(TABLE, distance=(900.0, 500.0))
+
+
+def test_a_model_without_colours_is_reported(tmp_path):
+    import trimesh
+
+    box = trimesh.creation.box(extents=(50, 50, 50))
+    box.export(tmp_path / "obj_000001.ply")
+    msgs = synthesis.check_colours(str(tmp_path), [1])
+    assert len(msgs) == 1 and "obj_000001.ply" in msgs[0] and "flat colour" in msgs[0]
