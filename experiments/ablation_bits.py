@@ -25,12 +25,12 @@ def get_config(arg=None):
 
 
 def sweep(arg=None):
-    root = get_config(arg).dataset_root
     for bits in (CPU_BITS if arg == "cpu" else PAPER_BITS):
         for hier in (True, False):
             yield {"name": f"bits-{bits}_{'hier' if hier else 'bce'}",
                    "net.bits": bits, "loss.hist_weighting": hier,
-                   "codes_dir": os.path.join(root, f"zebrajax_codes_{bits}"),
+                   # under the effective dataset_root (a command-line dataset_root=... too)
+                   "codes_dir": f"{{dataset_root}}/zebrajax_codes_{bits}",
                    "labels_suffix": f"_codes{bits}"}
 
 

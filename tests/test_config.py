@@ -18,6 +18,9 @@ def test_paper_configs():
     assert (y.input_size, y.net.bits, y.net.radix) == (256, 16, 2)
     assert (y.loss.sharpness, y.loss.center, y.loss.code_weight, y.loss.ema) == (3.0, 0.51, 3.0, 0.05)
     assert y.min_visib_fract == 0.2 and y.crop_method == "crop_resize"
+    # the official inference path: RANSAC/EPnP, 2 image px, 150 iterations, no extra refinement
+    assert (y.pnp.solver, y.pnp.threshold, y.pnp.threshold_units, y.pnp.iterations,
+            y.pnp.refine) == ("ransac_epnp", 2.0, "image", 150, "none")
     lmo = config.load(str(EXP / "lmo.py"))
     assert lmo.objects == (1, 5, 6, 8, 9, 10, 11, 12) and lmo.split_batch == (8, 24)
     bop = config.load(str(EXP / "lmo.py"), arg="bop")

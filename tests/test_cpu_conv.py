@@ -253,7 +253,7 @@ def test_whole_quickstart_network_gradients_match():
 @pytest.mark.parametrize("size,extra", [
     ("quickstart", ["optim.schedule=constant"]),  # (its cosine warm-up starts at lr 0)
     # the paper network's layers and widths at a 64 px input and batch 1 (one CPU step)
-    ("paper", ["input_size=64", "split_batch=1,0"]),
+    ("paper", ["input_size=64", "split_batch=1,0", "backbone_weights="]),
 ])
 def test_one_training_step_equals_xla(size, extra):
     """One real training step (network, loss with its histogram, Adam) with net.conv_impl="cpu"

@@ -71,3 +71,26 @@ def test_cli_on_real_lmo(lmo_root, tmp_path, capsys):
     assert encode.main(["--models", str(lmo_root / "models"), "--out", str(out),
                         "--objects", "2"]) == 2
     assert "no model for obj ids [2]" in capsys.readouterr().err
+
+
+def test_an_encoding_of_another_mesh_is_refused(tmp_path, capsys):
+    """A codes folder shared between datasets: the same obj id with another mesh is an error
+    naming both files, not a silent reuse."""
+    import shutil
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    demo.write_models(a, obj_ids=(1, 2))
+    b.mkdir()
+    shutil.copyfile(a / "obj_000002.ply", b / "obj_000001.ply")  # obj 1 of b is another mesh
+    shutil.copyfile(a / "models_info.json", b / "models_info.json")
+    out = tmp_path / "codes"
+    assert encode.main(["--models", str(a), "--out", str(out), "--bits", "6",
+                        "--objects", "1"]) == 0
+    assert encoding.load(out / "obj_000001.npz").source_sha256  # recorded
+    capsys.readouterr()
+    assert encode.main(["--models", str(b), "--out", str(out), "--bits", "6",
+                        "--objects", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "another mesh" in err and "obj_000001.npz" in err and str(b) in err
+    assert encode.main(["--models", str(a), "--out", str(out), "--bits", "6",
+                        "--objects", "1"]) == 0  # its own mesh: skipped as before

@@ -166,3 +166,13 @@ def test_sigkill_mid_sweep_resumes_the_interrupted_point(tmp_path):
     after = [json.loads(l)["step"] for l in _lines(second_log)][len(before):]
     assert after == list(range(killed_at + 1, 301))
     assert len(list(csv_rows(wd / "results.csv"))) == 12
+
+
+def test_bits_sweep_codes_live_under_the_command_line_dataset_root(tmp_path):
+    """The documented ``dataset_root=...`` override reaches every point's encodings folder."""
+    from zebrajax.data import prepare
+
+    pts = sweep.load_sweep(str(ROOT / "experiments" / "ablation_bits.py"), None,
+                           [f"dataset_root={tmp_path}"])
+    dirs = {prepare.codes_dir(p["config"]) for p in pts}
+    assert dirs == {str(tmp_path / f"zebrajax_codes_{b}") for b in (8, 12, 16)}

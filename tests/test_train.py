@@ -30,7 +30,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = ["input_size=32", "net.base_width=8", "net.blocks=1,1,1,1", "net.bits=8",
         "objects=1", "train_splits=train_pbr", "split_batch=4", "num_workers=0",
         "synthetic.demo=true", "synthetic.images=6", "synthetic.test_images=0",
-        "synthetic.width=320", "synthetic.height=240", "synthetic.max_objects=4"]
+        "synthetic.width=320", "synthetic.height=240", "synthetic.max_objects=4",
+        "backbone_weights="]  # (the paper configs download ImageNet weights)
 
 
 def _cfg(root, extra=()):
@@ -130,7 +131,7 @@ def test_sigkill_and_resume_equals_uninterrupted(tmp_path):
 def test_full_size_paper_network_one_step():
     """The paper's network (all widths and blocks of experiments/ycbv.py) takes one training step
     (at 64x64 crops to keep the CPU time small; the 256 shapes are checked in test_model)."""
-    cfg = config.load(str(ROOT / "experiments" / "ycbv.py"), ["input_size=64"])
+    cfg = config.load(str(ROOT / "experiments" / "ycbv.py"), ["input_size=64", "backbone_weights="])
     assert tuple(cfg.net.blocks) == (3, 4, 6, 3) and cfg.net.base_width == 64
     tx = train_state.make_optimizer(cfg)
     state = jax.jit(partial(train_state.create, cfg, tx=tx))(jax.random.key(0))

@@ -31,8 +31,13 @@ def base() -> ml_collections.ConfigDict:
     c.objects = (1,)  # obj ids; one network per object, trained in turn
     c.train_splits = ("train_real", "train_pbr")  # splits mixed in every batch
     c.split_batch = (8, 24)  # samples per batch from each split (sum = batch size)
-    c.codes_dir = ""  # surface encodings; "" -> {dataset_root}/zebrajax_codes
+    # surface encodings; "" -> {dataset_root}/zebrajax_codes; "{dataset_root}" in a value is
+    # replaced by the effective dataset_root (also one set on the command line)
+    c.codes_dir = ""
     c.labels_suffix = "_codes"  # code maps in {dataset_root}/{split}{labels_suffix}
+    # Symmetric objects (symmetries in models_info.json) learn the code maps of their canonical
+    # poses (the official v2 labels; zebrajax.surface.symmetry), kept in {labels_suffix}_sym.
+    c.symmetry_aware_labels = False
     c.min_visib_fract = 0.2  # training samples need visib_fract > this
     c.test_split = "test"
     c.test_min_visib_fract = 0.1
@@ -73,7 +78,16 @@ def base() -> ml_collections.ConfigDict:
     c.synthetic.spread = 0.15  # std of object centres around the image centre / image size
     c.synthetic.workers = 1  # rendering processes (the images do not depend on it)
     c.synthetic.backgrounds = ""  # "" procedural only; a folder of images; or "skimage"
-    c.synthetic.views = "sphere"  # "sphere" (uniform rotations) or "upper" (upright objects)
+    c.synthetic.views = "sphere"  # "sphere" (uniform rotations), "upper" (upright objects) or
+    # "table" (table-top scenes, zebrajax.rendering.scenes; min_size, max_size and spread unused)
+    c.synthetic.distance = (500.0, 1300.0)  # table: camera to the point looked at, mm
+    c.synthetic.elevation = (10.0, 85.0)  # table: camera elevation, deg
+    c.synthetic.table_radius = 250.0  # table: objects stand within this radius, mm
+    c.synthetic.tilt = 10.0  # table: objects lean by up to this many degrees
+    c.synthetic.distractors = 0  # table: up to this many random textured primitives
+    c.synthetic.occluders = 0  # table: up to this many primitives in front of an object
+    c.synthetic.random_materials = False  # per-image metallic / roughness of each surface
+    c.synthetic.camera_effects = False  # white balance, exposure, blur, noise, JPEG
     c.synthetic.rgb_format = "jpg"  # or "png"
     c.synthetic.jpg_quality = 95
     c.synthetic.images_per_scene = 1000  # images per BOP scene folder
@@ -89,7 +103,9 @@ def base() -> ml_collections.ConfigDict:
     # CPU backend, else "xla"; "cpu" = zebrajax.model.cpu_conv (XLA's forward, backward as
     # matrix products: XLA:CPU's own kernel gradients are 2-1000x slower); "xla" = XLA's own.
     c.net.conv_impl = "auto"
-    c.backbone_weights = ""  # torchvision ResNet-34 weights for stem/layer1/layer2 ("" = random)
+    # ImageNet ResNet-34 weights for stem/layer1/layer2: "" = random init, "torchvision" = the
+    # official file (downloaded once, hash-checked; the paper configs), or a path to a file.
+    c.backbone_weights = ""
     c.dtype = "float32"  # compute dtype of the network ("bfloat16" on GPUs/TPUs)
     # ---- loss
     c.loss = ml_collections.ConfigDict()
@@ -108,7 +124,10 @@ def base() -> ml_collections.ConfigDict:
     c.pnp.iterations = 150  # RANSAC iterations (USAC: maximum)
     c.pnp.confidence = 0.99
     c.pnp.min_points = 6  # fewer correspondences -> no pose
-    c.pnp.refine = "lm"  # final fit on the inliers: "lm" (the paper's), "sqpnp" or "none"
+    # Extra fit on the inliers after RANSAC: "none" (the official EPnP path: solvePnPRansac's
+    # own EPnP on the inliers, nothing else), "lm" (Levenberg-Marquardt on the image-space
+    # error) or "sqpnp" (OpenCV SQPnP on the object-space error), both opt-in.
+    c.pnp.refine = "none"
     # The USAC solvers' (magsac, gc_ransac) generator state; OpenCV's classic RANSAC
     # (ransac_epnp) samples with its own fixed generator whatever the seed.
     c.pnp.seed = 0

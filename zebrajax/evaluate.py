@@ -30,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ignore-bits", type=int, default=0)
     p.add_argument("--checkpoint", default="auto", choices=("auto", "best", "last"),
                    help="auto: the best by validation if training kept one, else the last")
+    p.add_argument("--targets", default="auto",
+                   help="auto (bop19 where test_targets_bop19.json exists), bop19, all, or a "
+                        "file: BOP targets JSON, keyframe.txt, or a detection file's images")
     p.add_argument("--config-arg", default=None)
     p.add_argument("--out", default=None, help="output folder (default WORKDIR/eval_SPLIT)")
     p.add_argument("--no-labels", action="store_true",
@@ -39,13 +42,17 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_lib.load(args.config, args.overrides, args.config_arg)
         result = report.run(cfg, args.workdir, args.detections, args.solver, args.codes_from_labels,
                      args.ignore_bits, args.out, labels=not args.no_labels,
-                     checkpoint=args.checkpoint)
+                     checkpoint=args.checkpoint, targets=args.targets)
     except (KeyError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(report.format_table(result))
+    by_visib = ", ".join(f"{k}: {100 * r:.1f} % of {n}"
+                         for k, (r, n) in result["mean"]["recall_by_visib"].items())
+    print(f"ADD(-S) recall by visib_fract (all instances): {by_visib}")
     print(f"mean ADD(-S) recall: {100 * result['mean']['add_s_recall']:.1f} % "
-          f"({result['mean']['instances']} instances, {result['solver']})")
+          f"({result['mean']['instances']} instances, targets {result['targets']}, "
+          f"{result['solver']})")
     return 0
 
 

@@ -24,11 +24,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenes", default="", help="comma-separated scene ids (default: all)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--backend", default=None, choices=["egl", "osmesa"], help="OpenGL platform")
+    p.add_argument("--symmetry-aware", action="store_true",
+                   help="code maps of symmetric objects (symmetries in models_info.json) from "
+                        "their canonical poses, as the official v2 labels (default --out: "
+                        "ROOT/SPLIT_codes_sym)")
     args = p.parse_args(argv)
     ids = lambda s: {int(x) for x in s.split(",") if x.strip()} or None  # noqa: E731
     try:
         stats = run(args.dataset_root, args.split, args.codes, args.out, ids(args.objects),
-                    ids(args.scenes), args.workers, args.backend)
+                    ids(args.scenes), args.workers, args.backend,
+                    symmetry_aware=args.symmetry_aware)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

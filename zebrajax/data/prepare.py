@@ -14,11 +14,16 @@ from zebrajax.surface import folder
 
 
 def codes_dir(cfg) -> str:
-    return cfg.codes_dir or os.path.join(cfg.dataset_root, "zebrajax_codes")
+    """The encodings folder: ``cfg.codes_dir`` with ``{dataset_root}`` replaced by the config's
+    (effective) dataset root, or ``{dataset_root}/zebrajax_codes``."""
+    if not cfg.codes_dir:
+        return os.path.join(cfg.dataset_root, "zebrajax_codes")
+    return cfg.codes_dir.replace("{dataset_root}", cfg.dataset_root)
 
 
 def labels_dir(cfg, split: str) -> str:
-    return os.path.join(cfg.dataset_root, f"{split}{cfg.labels_suffix}")
+    sym = "_sym" if cfg.symmetry_aware_labels else ""
+    return os.path.join(cfg.dataset_root, f"{split}{cfg.labels_suffix}{sym}")
 
 
 def synthesize_if_asked(cfg, progress: bool = True) -> None:
@@ -56,4 +61,5 @@ def prepare(cfg, progress: bool = True) -> None:
                 raise FileNotFoundError(
                     f"training split not found: {os.path.join(cfg.dataset_root, split)}")
             labels_lib.run(cfg.dataset_root, split, codes_dir(cfg), labels_dir(cfg, split),
-                              objects=set(cfg.objects), progress=progress)
+                           objects=set(cfg.objects), workers=cfg.synthetic.workers,
+                           progress=progress, symmetry_aware=cfg.symmetry_aware_labels)

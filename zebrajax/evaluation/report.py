@@ -9,7 +9,8 @@ or failed instance counts as an error of 10 m.
 
 Writes to ``{workdir}/eval_{split}/``: ``results.json`` (``mean`` with ``add_s_recall`` as a
 fraction, per object, the symmetric-object list used), ``results.csv``, the BOP results CSV
-``zebrajax_{dataset}-{split}.csv`` (failed estimates left out, real per-image times), timing per
+``zebrajax_{dataset}-{split}.csv`` (failed estimates left out; one time per image, the sum over
+its objects, as the BOP toolkit requires), timing per
 stage, per-bit error rates and the mask IoU (predicted vs ground-truth visible mask in the ROIs;
 where ground-truth code maps exist) and PNG pictures: pose overlays,
 predicted bit planes beside the ground truth, the per-bit error histogram.
@@ -28,6 +29,7 @@ import numpy as np
 
 from zebrajax.data import prepare
 from zebrajax.evaluation import detections, metrics, pictures, scoring
+from zebrajax.evaluation import targets as targets_lib
 from zebrajax.formats import bop
 from zebrajax.model.checkpoint import ENCODING_FILE
 from zebrajax.pose import pnp
@@ -40,26 +42,30 @@ METHOD = "zebrajax"
 
 def run(cfg, workdir: str, detections_path: str | None = None, solver: str | None = None,
         codes_from_labels: bool = False, ignore_bits: int = 0, out_dir: str | None = None,
-        progress: bool = True, labels: bool = True, checkpoint: str = "auto") -> dict:
+        progress: bool = True, labels: bool = True, checkpoint: str = "auto",
+        targets: str = "auto") -> dict:
     """Evaluate every object of ``cfg``; write and return the results.
 
     ``labels``: render the test split's ground-truth code maps (resumable) for the per-bit error
     rates and the bit-plane pictures; ``codes_from_labels`` needs them anyway.
     ``checkpoint``: "auto" (the best by validation where training kept one, else the last),
     "best" or "last" (:func:`zebrajax.pose.predictor.load`'s ``which``).
+    ``targets``: which instances are scored (:mod:`zebrajax.evaluation.targets`).
     """
     solver_cfg = pnp.from_config(cfg, solver)  # an unknown name is a ValueError there
     split = cfg.test_split
     out_dir = out_dir or os.path.join(workdir, f"eval_{split}" + ("_labels" if codes_from_labels else ""))
     os.makedirs(out_dir, exist_ok=True)
     dets = detections.load_detections(detections_path) if detections_path else None
+    chosen = targets_lib.load(targets, cfg.dataset_root, split)
     labels_dir = None
     if codes_from_labels:  # ground-truth code maps (and masks where missing)
         models = folder.find_models(os.path.join(cfg.dataset_root, "models"))
         folder.encode_folder({o: models[o] for o in cfg.objects}, prepare.codes_dir(cfg),
                              bits=cfg.net.bits, seed=cfg.seed, progress=progress)
         labels_lib.run(cfg.dataset_root, split, prepare.codes_dir(cfg),
-                          prepare.labels_dir(cfg, split), objects=set(cfg.objects), progress=progress)
+                       prepare.labels_dir(cfg, split), objects=set(cfg.objects), progress=progress,
+                       symmetry_aware=cfg.symmetry_aware_labels)
     elif labels:
         # Ground truth in the trained models' own codes, kept with the results (the dataset may
         # hold other encodings, or be read-only apart from its masks).
@@ -69,24 +75,33 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
             src = os.path.join(workdir, f"obj_{obj_id:06d}", ENCODING_FILE)
             if os.path.isfile(src):
                 shutil.copyfile(src, os.path.join(codes, f"obj_{obj_id:06d}.npz"))
-        labels_dir = os.path.join(out_dir, f"{split}_codes")
+        labels_dir = os.path.join(out_dir, f"{split}_codes" + (
+            "_sym" if cfg.symmetry_aware_labels else ""))
         labels_lib.run(cfg.dataset_root, split, codes, labels_dir, objects=set(cfg.objects),
-                          progress=progress)
-    per_obj, rows = {}, []
+                       progress=progress, symmetry_aware=cfg.symmetry_aware_labels)
+    per_obj, rows, image_times = {}, [], []
     for obj_id in cfg.objects:
         pred = None if codes_from_labels else predictor_lib.load(
             os.path.join(workdir, f"obj_{obj_id:06d}"), which=checkpoint)
         r = scoring.evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver_cfg, codes_from_labels,
-                            ignore_bits, progress=progress, labels_dir=labels_dir)
+                            ignore_bits, progress=progress, labels_dir=labels_dir,
+                            targets=chosen)
         if pred is not None:
             r["summary"]["checkpoint"] = {k: pred.checkpoint[k] for k in ("which", "step")}
         per_obj[str(obj_id)] = r["summary"]
         rows += r["bop_rows"]
+        image_times += r["image_times"]
         with open(os.path.join(out_dir, f"instances_obj{int(obj_id):06d}.json"), "w") as f:
             json.dump(r["instances"], f, indent=1)
     keys = ("add_s_recall", "auc_add_s", "auc_add_s_or_add", "ar_mssd", "ar_mspd")
     mean = {k: float(np.nanmean([v[k] for v in per_obj.values()])) for k in keys}
     mean["instances"] = int(sum(v["instances"] for v in per_obj.values()))
+    pooled: dict = {}  # recall by visibility over every instance of every object
+    for v in per_obj.values():
+        for k, (rec, n) in v["recall_by_visib"].items():
+            hits, count = pooled.get(k, (0.0, 0))
+            pooled[k] = (hits + rec * n, count + n)
+    mean["recall_by_visib"] = {k: [h / n, n] for k, (h, n) in sorted(pooled.items())}
     ious = [v["mask_iou"] for v in per_obj.values() if v["mask_iou"] is not None]
     mean["mask_iou"] = float(np.mean(ious)) if ious else None
     ds = bop.DATASETS.get(cfg.dataset)
@@ -96,6 +111,7 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
                       "iterations": solver_cfg.iterations, "refine": solver_cfg.refine},
               "detections": detections_path or "ground-truth bbox_visib",
               "codes_from_labels": codes_from_labels, "ignore_bits": ignore_bits,
+              "targets": chosen.name,
               "symmetric_obj_ids": list(ds.symmetric_obj_ids) if ds else [],
               "symmetric_list": "ZebraPose paper (zebrajax.formats.bop.DATASETS[...].symmetric_obj_ids)",
               "mean": mean, "objects": per_obj}
@@ -106,7 +122,8 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         for o, v in per_obj.items():
             f.write(f"{o},{v['instances']}," + ",".join(f"{v[k]:.4f}" for k in keys) + f",{v['failed']}\n")
         f.write("mean," + str(mean["instances"]) + "," + ",".join(f"{mean[k]:.4f}" for k in keys) + ",\n")
-    metrics.write_bop_csv(os.path.join(out_dir, f"{METHOD}_{cfg.dataset}-{split}.csv"), rows)
+    metrics.write_bop_csv(os.path.join(out_dir, f"{METHOD}_{cfg.dataset}-{split}.csv"),
+                          scoring.per_image_times(rows, image_times))
     rates = [v["per_bit_error"] for v in per_obj.values() if v["per_bit_error"]]
     if rates:
         pictures.write_png(os.path.join(out_dir, "pictures", "per_bit_error.png"),

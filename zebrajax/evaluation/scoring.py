@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from zebrajax.data import crops, prepare
 from zebrajax.evaluation import label_net, metrics, pictures
+from zebrajax.evaluation import targets as targets_lib
 from zebrajax.formats import bop, codemap
 from zebrajax.pose import pnp
 from zebrajax.pose.predictor import Predictor
@@ -60,9 +61,11 @@ def object_facts(cfg, obj_id: int) -> ObjectFacts:
                        bop.symmetry_transforms(info[obj_id]), pts)
 
 
-def test_images(cfg, obj_id: int, max_images: int | None = None) -> list[ImageWork]:
-    """The images of ``cfg.test_split`` with instances of the object above the visibility
-    threshold, in scene and image order (the first ``max_images`` of them)."""
+def test_images(cfg, obj_id: int, max_images: int | None = None,
+                targets: targets_lib.Targets = targets_lib.ALL) -> list[ImageWork]:
+    """The images of ``cfg.test_split`` with scored instances of the object (``targets``;
+    default: those above the visibility threshold), in scene and image order (the first
+    ``max_images`` of them)."""
     root, split = cfg.dataset_root, cfg.test_split
     todo = []
     for scene_id in bop.list_scenes(root, split):
@@ -71,8 +74,9 @@ def test_images(cfg, obj_id: int, max_images: int | None = None) -> list[ImageWo
         infos = bop.load_scene_gt_info(os.path.join(sdir, "scene_gt_info.json"))
         cams = bop.load_scene_camera(os.path.join(sdir, "scene_camera.json"))
         for im_id in sorted(gts):
-            inst = [(g_id, g, infos[im_id][g_id]) for g_id, g in enumerate(gts[im_id])
-                    if g.obj_id == obj_id and infos[im_id][g_id].visib_fract > cfg.test_min_visib_fract]
+            inst = targets.select(scene_id, im_id, obj_id, [
+                (g_id, g, infos[im_id][g_id]) for g_id, g in enumerate(gts[im_id])
+                if g.obj_id == obj_id], cfg.test_min_visib_fract)
             if inst:
                 todo.append(ImageWork(scene_id, sdir, im_id, inst, cams[im_id]))
     return todo[:max_images] if max_images is not None else todo
@@ -195,6 +199,7 @@ def summarize(results: list[dict], facts: ObjectFacts, bit_err, bit_cnt: int,
         "ar_mspd": float(np.mean([np.mean(mspd < t) for t in th["mspd"]])) if n else float("nan"),
         "failed": int(sum(not r["ok"] for r in results)),
         "diameter_mm": facts.diameter,
+        "recall_by_visib": recall_by_visib(results, facts.diameter),
         "per_bit_error": (bit_err / bit_cnt).tolist() if bit_cnt else None,
         # predicted vs ground-truth visible mask in the ROIs, pooled over them
         "mask_iou": mask_iu[0] / mask_iu[1] if mask_iu[1] else None,
@@ -203,11 +208,27 @@ def summarize(results: list[dict], facts: ObjectFacts, bit_err, bit_cnt: int,
     }
 
 
+VISIB_BINS = (0.0, 0.3, 0.5, 0.7, 0.9, 1.01)  # visib_fract bin edges (the last holds 1.0)
+
+
+def recall_by_visib(results: list[dict], diameter: float) -> dict:
+    """{"lo-hi": [recall, instances]} of ADD(-S) < 0.1 d per visib_fract bin (empty bins
+    left out)."""
+    out = {}
+    for lo, hi in zip(VISIB_BINS[:-1], VISIB_BINS[1:]):
+        sel = [r["add_s"] for r in results if lo <= r["visib_fract"] < hi]
+        if sel:
+            out[f"{lo:.1f}-{min(hi, 1.0):.1f}"] = [
+                float(np.mean(np.asarray(sel) < 0.1 * diameter)), len(sel)]
+    return out
+
+
 def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=None,
                     solver: str | pnp.SolverConfig | None = None, codes_from_labels: bool = False,
                     ignore_bits: int = 0, pictures_max: int = 4, progress: bool = True,
                     labels_dir: str | None = None, use_labels: bool = True,
-                    max_images: int | None = None) -> dict:
+                    max_images: int | None = None,
+                    targets: targets_lib.Targets = targets_lib.ALL) -> dict:
     """Evaluate one object on ``cfg.test_split``; returns {"summary", "instances", "bop_rows"}.
 
     ``solver``: a :class:`zebrajax.pose.pnp.SolverConfig`, a solver name (with the rest of
@@ -225,10 +246,11 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
         os.path.join(prepare.codes_dir(cfg), f"obj_{obj_id:06d}.npz"))
     bits = enc.bits
     results, bop_rows, bit_err, bit_cnt = [], [], np.zeros(bits), 0
+    image_times = []  # (scene_id, im_id, s): this object's share of each image's time
     mask_iu = np.zeros(2, np.int64)  # intersection, union
     t_stage = {"crop_network_s": 0.0, "postprocess_pnp_s": 0.0, "images": 0}
     pics = 0
-    todo = test_images(cfg, obj_id, max_images)
+    todo = test_images(cfg, obj_id, max_images, targets)
     if codes_from_labels:  # the stand-in network gives binary logits, whatever net.radix is
         label_cfg = cfg.to_dict()
         label_cfg["net"]["radix"] = 2
@@ -246,6 +268,7 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
         poses = pred.predict(image, work.camera.K, boxes, scores, solver=solver,
                              ignore_bits=ignore_bits, timings=timings) if boxes else []
         t_img = time.perf_counter() - t0
+        image_times.append((work.scene_id, work.im_id, t_img))
         for k in ("crop_network_s", "postprocess_pnp_s"):
             t_stage[k] += timings.get(k, 0.0)
         t_stage["images"] += 1
@@ -275,4 +298,14 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
             results.append(instance_row(work, g_id, g, i, matched.get(g_id), facts,
                                         image.shape[1]))
     summary = summarize(results, facts, bit_err, bit_cnt, t_stage, tuple(int(v) for v in mask_iu))
-    return {"summary": summary, "instances": results, "bop_rows": bop_rows}
+    return {"summary": summary, "instances": results, "bop_rows": bop_rows,
+            "image_times": image_times}
+
+
+def per_image_times(bop_rows: list[dict], image_times) -> list[dict]:
+    """The BOP rows with one ``time`` per image, as the BOP toolkit requires: the image's wall
+    time over all its objects (the sum of every object's ``(scene_id, im_id, s)`` entry)."""
+    total: dict = {}
+    for scene_id, im_id, t in image_times:
+        total[(scene_id, im_id)] = total.get((scene_id, im_id), 0.0) + t
+    return [{**r, "time": total[(r["scene_id"], r["im_id"])]} for r in bop_rows]

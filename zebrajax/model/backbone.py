@@ -32,7 +32,7 @@ import re
 
 import numpy as np
 
-from zebrajax.model import interop
+from zebrajax.model import interop, weights
 
 TORCH_SUFFIXES = (".pth", ".pt", ".ckpt", ".tar", ".bin")
 WRAPPER_KEYS = ("model_state_dict", "state_dict", "model")  # dicts that hold the state dict
@@ -229,10 +229,12 @@ def load_backbone(variables, path: str | os.PathLike, net_cfg):
     Args:
       variables: {"params", "batch_stats"} of :class:`zebrajax.model.network.ZebraPoseNet`.
       path: a torchvision ``resnet34`` state dict (``.pth`` via PyTorch, ``.safetensors`` or
-        ``.npz``; see :func:`read_state_dict`).
+        ``.npz``; see :func:`read_state_dict`), or ``"torchvision"``: the official file,
+        downloaded once and checked (:func:`zebrajax.model.weights.resolve`).
       net_cfg: the network config (``net`` of the training config or a ``NetConfig``): needs
         ``base_width = 64`` and ``blocks[:2] = (3, 4)``.
     """
     check_net(net_cfg)
+    path = weights.resolve(os.fspath(path))
     sd, _ = read_state_dict(path)
     return replace(variables, backbone_arrays(sd, variables, os.fspath(path)))

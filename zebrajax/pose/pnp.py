@@ -14,14 +14,15 @@ network it gave up to 0.13 deg rotation error, against 0.01-0.02 deg with the pi
 and no exception ever raised inside jit.  Solvers (each followed by a refinement on the
 inliers; two runs give the same poses):
 
-- ``ransac_epnp``: ``cv2.solvePnPRansac`` with EPnP hypotheses, 2 px, 150 iterations (the paper's
-  RANSAC/PnP);
+- ``ransac_epnp``: ``cv2.solvePnPRansac`` with EPnP hypotheses, 2 px, 150 iterations, the final
+  EPnP on the inliers (the official code's RANSAC/PnP; with ``refine="none"`` exactly that);
 - ``magsac``: OpenCV USAC with MAGSAC++ scoring and sigma-consensus local optimisation;
 - ``gc_ransac``: OpenCV USAC with graph-cut local optimisation over a spatial neighbourhood
-  graph (the closest pip-installable stand-in for Progressive-X, which is GC-RANSAC based).
+  graph: a stand-in for Progressive-X (the paper's best solver, GC-RANSAC based, which has no
+  pip package); its poses are not Progressive-X's.
 
-Refinement (``SolverConfig.refine``): ``"lm"``, Levenberg-Marquardt on the image-space
-reprojection error (the paper's), or ``"sqpnp"``, OpenCV's SQPnP, the global minimum of the
+Refinement (``SolverConfig.refine``, opt-in; the official path has none): ``"lm"``,
+Levenberg-Marquardt on the image-space reprojection error, or ``"sqpnp"``, OpenCV's SQPnP, the global minimum of the
 object-space (line-of-sight) error.  A wrong low-order bit moves a pixel's 3D point to a nearby
 group: noise on the 3D points, not on the pixels.  The image-space fit then regresses the pixels
 on noisy points and attenuates the fitted scale f / z by var(X) / (var(X) + sigma^2) (errors in
@@ -65,9 +66,10 @@ class SolverConfig:
     iterations: int  # RANSAC iterations (USAC: maximum)
     confidence: float
     min_points: int  # fewer correspondences -> ok = False
-    # The final fit on the inliers: "lm" (Levenberg-Marquardt on the image-space reprojection
-    # error, the paper's), "sqpnp" (the global minimum of the object-space error, cv2 SQPnP:
-    # unbiased in depth when the noise is in the 3D points, see the module doc) or "none".
+    # An extra fit on the inliers: "none" (the official path: solvePnPRansac's EPnP on the
+    # inliers and nothing else), "lm" (Levenberg-Marquardt on the image-space reprojection
+    # error) or "sqpnp" (the global minimum of the object-space error, cv2 SQPnP: unbiased in
+    # depth when the noise is in the 3D points, see the module doc).
     refine: str
     # The USAC solvers' (magsac, gc_ransac) random generator state.  OpenCV's classic RANSAC
     # (ransac_epnp) samples with its own fixed generator whatever the seed (cv2.setRNGSeed

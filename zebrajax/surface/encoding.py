@@ -229,7 +229,7 @@ class SurfaceEncoding:
       bits, seed, lloyd_iters: how it was made.
       vertex_colors: (N, 3) uint8 RGB or None.
       source: the mesh file; source_vertices, source_faces: its counts before upsampling;
-      subdivisions: the number of midpoint-subdivision rounds.
+      subdivisions: the number of midpoint-subdivision rounds; source_sha256: the file's hash.
     """
 
     vertices: np.ndarray
@@ -245,6 +245,7 @@ class SurfaceEncoding:
     source_vertices: int = 0
     source_faces: int = 0
     subdivisions: int = 0
+    source_sha256: str = ""  # of the mesh file's bytes ("" for built-in meshes / old files)
 
     @property
     def num_classes(self) -> int:
@@ -321,7 +322,7 @@ def save(encoding: SurfaceEncoding, path: str | os.PathLike) -> None:
       face_codes (F,) uint32, centers_1 ... centers_<bits> ((2**j, 3) float32 mm),
       vertex_colors (N, 3) uint8 (only when the mesh has colours),
       source () str, source_vertices () int, source_faces () int, subdivisions () int,
-      created_unix () float.
+      source_sha256 () str, created_unix () float.
     """
     path = os.fspath(path)
     arrays = {
@@ -337,6 +338,7 @@ def save(encoding: SurfaceEncoding, path: str | os.PathLike) -> None:
         "source_vertices": np.int64(encoding.source_vertices),
         "source_faces": np.int64(encoding.source_faces),
         "subdivisions": np.int64(encoding.subdivisions),
+        "source_sha256": np.str_(encoding.source_sha256),
         "created_unix": np.float64(time.time()),
     }
     for j, c in enumerate(encoding.centers, start=1):
@@ -401,4 +403,5 @@ def load(path: str | os.PathLike) -> SurfaceEncoding:
         source_vertices=int(data.get("source_vertices", 0)),
         source_faces=int(data.get("source_faces", 0)),
         subdivisions=int(data.get("subdivisions", 0)),
+        source_sha256=str(data.get("source_sha256", "")),
     )

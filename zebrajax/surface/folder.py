@@ -7,6 +7,8 @@ other settings is an error (re-run with ``force`` to replace it).
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import os
 import re
 import sys
@@ -42,15 +44,35 @@ def output_path(out_dir: str, obj_id: int) -> str:
     return os.path.join(out_dir, f"obj_{obj_id:06d}.npz")
 
 
-def _existing_matches(path: str, bits: int, seed: int) -> bool:
-    """Whether ``path`` is a finished encoding with these settings (raises if it differs)."""
+def file_sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _existing_matches(path: str, bits: int, seed: int, mesh_path: str | None = None) -> bool:
+    """Whether ``path`` is a finished encoding with these settings, of the mesh file
+    ``mesh_path`` (raises if it differs)."""
     if not os.path.exists(path):
         return False
     try:
         with np.load(path, allow_pickle=False) as z:
             got = (int(z["format_version"]), int(z["bits"]), int(z["seed"]))
+            recorded = str(z["source_sha256"]) if "source_sha256" in z.files else ""
     except Exception as e:
         raise ValueError(f"{path}: exists but is unreadable ({e}); re-run with --force") from e
+    if mesh_path is not None:
+        if not recorded:
+            print(f"warning: {path} records no mesh hash (an older zebrajax wrote it), so it "
+                  f"cannot be checked against {mesh_path}; re-encode with --force to record it",
+                  file=sys.stderr)
+        elif recorded != file_sha256(mesh_path):
+            raise ValueError(
+                f"{path}: encodes another mesh than {mesh_path} (SHA-256 {recorded[:12]}... "
+                f"against {file_sha256(mesh_path)[:12]}...); give each dataset its own codes "
+                "folder, or re-encode with --force if the mesh changed on purpose")
     if got != (encoding.FORMAT_VERSION, bits, seed):
         raise ValueError(
             f"{path}: exists with format_version/bits/seed {got}, asked for "
@@ -75,13 +97,15 @@ def encode_folder(
     bar = tqdm(ids, desc="encode", unit="obj", disable=not progress, file=sys.stderr)
     for obj_id in bar:
         out = output_path(out_dir, obj_id)
-        if not force and _existing_matches(out, bits, seed):
+        if not force and _existing_matches(out, bits, seed, None if demo else models[obj_id]):
             rows.append({"obj_id": obj_id, "status": "skipped (exists)", "path": out})
             continue
         bar.set_postfix_str(f"obj {obj_id}")
         t0 = time.perf_counter()
         mesh = demo_lib.demo_mesh(obj_id) if demo else meshes.load_mesh(models[obj_id])
         enc = encoding.encode_mesh(mesh, bits=bits, seed=seed)
+        if not demo:
+            enc = dataclasses.replace(enc, source_sha256=file_sha256(models[obj_id]))
         encoding.save(enc, out)
         sizes = np.bincount(enc.vertex_codes, minlength=enc.num_classes)
         rows.append({

@@ -29,7 +29,7 @@ from zebrajax import config as config_lib
 from zebrajax.data import pipeline, prepare
 from zebrajax.data.crops import check_method
 from zebrajax.data.transforms import TrainTransform
-from zebrajax.model import checkpoint, network
+from zebrajax.model import backbone, checkpoint, network, weights
 from zebrajax.model.losses import LossConfig
 from zebrajax.rendering.synthesis import SynthConfig
 from zebrajax.training import logger, sharding
@@ -194,6 +194,8 @@ def check_sections(cfg) -> None:
     SynthConfig.from_config(cfg)
     check_method(cfg.crop_method)
     state_lib.learning_rate(cfg)
+    if cfg.backbone_weights:
+        backbone.check_net(cfg.net)
 
 
 def train_all(cfg, workdir: str, make_validator=None, progress: bool = True) -> dict:
@@ -202,6 +204,7 @@ def train_all(cfg, workdir: str, make_validator=None, progress: bool = True) -> 
     validator (or None)."""
     check_sections(cfg)
     sharding.maybe_initialize_distributed(cfg.distributed)
+    weights.resolve(cfg.backbone_weights)  # a download happens now, not after the data work
     if jax.process_index() == 0:
         prepare.prepare(cfg, progress)
     results = {}
