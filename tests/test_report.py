@@ -30,3 +30,17 @@ def test_recall_by_visib_closed_form():
             {"visib_fract": 0.6, "add_s": 1e4}]
     got = scoring.recall_by_visib(rows, diameter=100.0)  # threshold 10 mm, strict
     assert got == {"0.0-0.3": [0.5, 2], "0.5-0.7": [0.0, 1], "0.9-1.0": [0.5, 2]}
+
+
+def test_bop19_ar_pools_the_targets_of_all_objects():
+    """AR_MSSD as the toolkit computes it: recall per threshold over all targets together."""
+    a = [{"mssd": 4.0, "mspd": 3.0}, {"mssd": 32.0, "mspd": 12.0}, {}]  # d 100: 0.04, 0.32, miss
+    b = [{"mssd": 64.0, "mspd": 47.0}]  # d 200: 0.32
+    got = scoring.bop19_ar([(a, 100.0), (b, 200.0)])
+    # thresholds 0.05..0.5: 0.04 passes all 10, the two 0.32 pass the last 4 (0.35..0.5)
+    assert got["ar_mssd"] == np.float64((10 + 4 + 4) / 40)
+    # MSPD 5..50 px: 3 passes 10, 12 passes 8 (15..50), 47 passes 1 (50)
+    assert got["ar_mspd"] == np.float64((10 + 8 + 1) / 40)
+    assert got["targets"] == 4
+    per_object_mean = ((10 + 4) / 30 + 4 / 10) / 2  # what a mean over objects would give
+    assert abs(got["ar_mssd"] - per_object_mean) > 0.01

@@ -50,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     by_visib = ", ".join(f"{k}: {100 * r:.1f} % of {n}"
                          for k, (r, n) in result["mean"]["recall_by_visib"].items())
     print(f"ADD(-S) recall by visib_fract (all instances): {by_visib}")
+    b19 = result["mean"]["bop19"]
+    print(f"BOP19 scores as the BOP toolkit pools them ({b19['targets']} targets): AR_MSSD "
+          f"{b19['ar_mssd']:.3f}, AR_MSPD {b19['ar_mspd']:.3f}")
     print(f"mean ADD(-S) recall: {100 * result['mean']['add_s_recall']:.1f} % "
           f"({result['mean']['instances']} instances, targets {result['targets']}, "
           f"{result['solver']})")

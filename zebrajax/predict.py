@@ -10,6 +10,8 @@
 """
 
 from zebrajax.model.checkpoint import ENCODING_FILE
-from zebrajax.pose.predictor import Pose, Predictor, from_variables, load
+from zebrajax.pose.predictor import (Pose, Predictor, check_image, check_K, from_variables, load,
+                                     pose_problem)
 
-__all__ = ["ENCODING_FILE", "Pose", "Predictor", "from_variables", "load"]
+__all__ = ["ENCODING_FILE", "Pose", "Predictor", "check_K", "check_image", "from_variables", "load",
+           "pose_problem"]

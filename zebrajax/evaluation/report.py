@@ -79,7 +79,7 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
             "_sym" if cfg.symmetry_aware_labels else ""))
         labels_lib.run(cfg.dataset_root, split, codes, labels_dir, objects=set(cfg.objects),
                        progress=progress, symmetry_aware=cfg.symmetry_aware_labels)
-    per_obj, rows, image_times = {}, [], []
+    per_obj, rows, image_times, pooled_rows = {}, [], [], []
     for obj_id in cfg.objects:
         pred = None if codes_from_labels else predictor_lib.load(
             os.path.join(workdir, f"obj_{obj_id:06d}"), which=checkpoint)
@@ -91,11 +91,14 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         per_obj[str(obj_id)] = r["summary"]
         rows += r["bop_rows"]
         image_times += r["image_times"]
+        pooled_rows.append((r["instances"], r["summary"]["diameter_mm"]))
         with open(os.path.join(out_dir, f"instances_obj{int(obj_id):06d}.json"), "w") as f:
             json.dump(r["instances"], f, indent=1)
     keys = ("add_s_recall", "auc_add_s", "auc_add_s_or_add", "ar_mssd", "ar_mspd")
     mean = {k: float(np.nanmean([v[k] for v in per_obj.values()])) for k in keys}
     mean["instances"] = int(sum(v["instances"] for v in per_obj.values()))
+    # The BOP toolkit's scores: recall pooled over all targets (mean over objects above).
+    mean["bop19"] = scoring.bop19_ar(pooled_rows)
     pooled: dict = {}  # recall by visibility over every instance of every object
     for v in per_obj.values():
         for k, (rec, n) in v["recall_by_visib"].items():

@@ -194,7 +194,7 @@ def summarize(results: list[dict], facts: ObjectFacts, bit_err, bit_cnt: int,
         "add_s_recall": metrics.recall(add_s, facts.diameter),
         "auc_add_s": metrics.vocap_auc(adi_e / 1000.0),
         "auc_add_s_or_add": metrics.vocap_auc(add_s / 1000.0),
-        "ar_mssd": float(np.mean([np.mean(mssd < t * facts.diameter) for t in th["mssd"]]))
+        "ar_mssd": float(np.mean([np.mean(mssd / facts.diameter < t) for t in th["mssd"]]))
         if n else float("nan"),
         "ar_mspd": float(np.mean([np.mean(mspd < t) for t in th["mspd"]])) if n else float("nan"),
         "failed": int(sum(not r["ok"] for r in results)),
@@ -206,6 +206,24 @@ def summarize(results: list[dict], facts: ObjectFacts, bit_err, bit_cnt: int,
         "timing": {k: (v / max(t_stage["images"], 1) if k != "images" else v)
                    for k, v in t_stage.items()},
     }
+
+
+def bop19_ar(per_object: list[tuple[list[dict], float]]) -> dict:
+    """AR_MSSD and AR_MSPD as the BOP toolkit's ``eval_bop19_pose`` computes them: per
+    threshold, the recall pooled over every target of every object (not a mean of per-object
+    recalls), then the mean over the thresholds.  ``per_object``: (instance rows, diameter mm);
+    a missed or failed target counts as an infinite error.  (With one target per object and
+    image, as in LM-O, the toolkit's per-threshold greedy matching gives these same matches.)"""
+    th = metrics.bop_thresholds()
+    mssd = np.concatenate([[r.get("mssd", np.inf) / d for r in rows] for rows, d in per_object]
+                          or [np.zeros(0)])
+    mspd = np.concatenate([[r.get("mspd", np.inf) for r in rows] for rows, _ in per_object]
+                          or [np.zeros(0)])
+    if not mssd.size:
+        return {"ar_mssd": float("nan"), "ar_mspd": float("nan"), "targets": 0}
+    return {"ar_mssd": float(np.mean([np.mean(mssd < t) for t in th["mssd"]])),
+            "ar_mspd": float(np.mean([np.mean(mspd < t) for t in th["mspd"]])),
+            "targets": int(mssd.size)}
 
 
 VISIB_BINS = (0.0, 0.3, 0.5, 0.7, 0.9, 1.01)  # visib_fract bin edges (the last holds 1.0)

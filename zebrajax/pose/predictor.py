@@ -11,8 +11,20 @@
 
 Per box: crop (the padded box, the training crop method), the network (jitted, on a batch of
 ROIs), then - also jitted - the code -> 3D lookup and the exact inverse pixel mapping on device,
-and PnP by OpenCV through ``jax.pure_callback``.  Nothing raises for an empty mask or too few
-points: that pose has ``ok=False`` and a ``reason``.
+and PnP by OpenCV through ``jax.pure_callback``.
+
+The contract of :meth:`Predictor.predict`:
+
+- an argument that concerns the whole call is checked before any work and a bad one is a
+  ``ValueError`` that names it: the image (``(H, W, 3)`` or ``(H, W)`` / ``(H, W, 1)`` gray,
+  uint8, or float in [0, 1]; 16-bit, integer, boolean, RGBA, channel-first and empty images
+  are refused), ``K`` (3 x 3, finite, positive focal lengths, last row 0 0 1), ``boxes``
+  (``(N, 4)`` numbers) and ``scores`` (``N`` finite numbers);
+- a bad box (not finite, under 1 px wide or high, or not overlapping the image) gives that box
+  ``ok=False`` with the reason; the other boxes are computed as if it were absent;
+- a pose is ``ok`` only if PnP succeeded, it is finite, the object lies in front of the camera
+  (t_z > 0) and its model origin projects near its box (within one box size); otherwise
+  ``ok=False`` and the ``reason`` (an empty mask, too few points, PnP failure, ...).
 """
 
 from __future__ import annotations
@@ -47,6 +59,114 @@ class Pose:
     correspondences: int
     ok: bool
     reason: str = ""
+
+
+def check_image(image) -> np.ndarray:
+    """The image as (H, W, 3) uint8 RGB, or a ValueError that says what is wrong with it."""
+    if image is None:
+        raise ValueError("image is None; expected an (H, W, 3) uint8 RGB array")
+    img = np.asarray(image)
+    if img.dtype == object or not (np.issubdtype(img.dtype, np.number) or img.dtype == bool):
+        raise ValueError(f"image must be a numeric array, got dtype {img.dtype}")
+    if img.ndim == 3 and img.shape[0] in (1, 3, 4) and img.shape[2] > 4:
+        raise ValueError(f"image has shape {img.shape}: channel-first; pass it as (H, W, C) "
+                         "(image.transpose(1, 2, 0))")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 3 and img.shape[2] == 4:
+        raise ValueError("image has 4 channels (RGBA?); pass the RGB channels, image[..., :3]")
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
+        raise ValueError(f"image must be (H, W, 3) RGB or (H, W) gray, got shape {img.shape}")
+    if img.shape[0] < 1 or img.shape[1] < 1:
+        raise ValueError(f"image is empty: shape {img.shape}")
+    if img.dtype == bool:
+        raise ValueError("image is boolean (a mask?); expected uint8 RGB")
+    if np.issubdtype(img.dtype, np.floating):
+        if not np.isfinite(img).all():
+            raise ValueError("image has NaN or infinite values")
+        lo, hi = float(img.min()), float(img.max())
+        if lo < 0.0 or hi > 1.0:
+            raise ValueError(f"a float image must lie in [0, 1], this one spans [{lo:g}, {hi:g}]"
+                             " (for 0-255 values pass image.astype(np.uint8))")
+        img = np.round(img * 255.0).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise ValueError(f"image must be uint8 (or float in [0, 1]), got {img.dtype}"
+                         + (": convert 16-bit images to 8 bits first" if img.dtype == np.uint16
+                            else ""))
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    return img
+
+
+def check_K(K) -> np.ndarray:
+    try:
+        K = np.asarray(K, np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"K must be a 3x3 array of numbers, got {K!r}") from None
+    if K.shape != (3, 3):
+        raise ValueError(f"K must be 3x3, got shape {K.shape}")
+    if not np.isfinite(K).all():
+        raise ValueError(f"K has NaN or infinite entries: {K.tolist()}")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"K's focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]):
+        raise ValueError(f"K's last row must be [0, 0, 1], got {K[2].tolist()}")
+    return K
+
+
+def check_boxes(boxes, scores) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        arr = np.asarray(boxes, np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"boxes must be (N, 4) numbers [x, y, w, h], got {boxes!r}") from None
+    if arr.size == 0:
+        arr = arr.reshape(0, 4)
+    if arr.ndim == 1 and arr.size == 4:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"boxes must be (N, 4) [x, y, w, h], got shape {arr.shape}")
+    if scores is None:
+        return arr, None
+    try:
+        s = np.asarray(scores, np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"scores must be {len(arr)} numbers, got {scores!r}") from None
+    if s.shape != (len(arr),):
+        raise ValueError(f"scores has {s.size} values for {len(arr)} boxes")
+    if not np.isfinite(s).all():
+        raise ValueError(f"scores must be finite, got {s.tolist()}")
+    return arr, s
+
+
+def box_problem(box: np.ndarray, width: int, height: int) -> str:
+    """Why a box [x, y, w, h] cannot be used ("" when it can)."""
+    x, y, w, h = box
+    if not np.isfinite(box).all():
+        return f"box {box.tolist()} is not finite"
+    if w < 1 or h < 1:
+        return f"box {box.tolist()} is under 1 px wide or high"
+    if x >= width or y >= height or x + w <= 0 or y + h <= 0:
+        return f"box {box.tolist()} does not overlap the {width}x{height} image"
+    return ""
+
+
+def pose_problem(R: np.ndarray, t: np.ndarray, K: np.ndarray, box: np.ndarray) -> str:
+    """Why a solved pose is not a pose of the object in its box ("" when it is)."""
+    if not (np.isfinite(R).all() and np.isfinite(t).all()):
+        return "pose is not finite"
+    if not t[2] > 0:
+        return f"pose puts the object behind the camera (t_z = {t[2]:.1f} mm)"
+    u = K[0, 0] * t[0] / t[2] + K[0, 2]
+    v = K[1, 1] * t[1] / t[2] + K[1, 2]
+    x, y, w, h = box
+    if not (x - w <= u <= x + 2 * w and y - h <= v <= y + 2 * h):
+        return f"pose centre projects to ({u:.0f}, {v:.0f}), away from its box {box.tolist()}"
+    return ""
+
+
+def _failed(reason: str, score: float = 0.0) -> "Pose":
+    return Pose(R=np.eye(3), t=np.zeros(3), score=score, inliers=0, correspondences=0,
+                ok=False, reason=reason)
 
 
 def _bucket(n: int) -> int:
@@ -108,9 +228,7 @@ class Predictor:
 
     def crops(self, image: np.ndarray, boxes) -> tuple[np.ndarray, np.ndarray]:
         """ROIs (N, S, S, 3) uint8 and their affines (N, 2, 3) full image -> output map."""
-        img = np.asarray(image)
-        if img.ndim == 2:
-            img = np.repeat(img[:, :, None], 3, axis=2)
+        img = check_image(image)
         h, w = img.shape[:2]
         rois, affines = [], []
         for b in np.asarray(boxes, np.float64).reshape(-1, 4):
@@ -162,7 +280,8 @@ class Predictor:
         """Poses for the boxes of one image.
 
         Args:
-          image: (H, W, 3) uint8 RGB (or (H, W) gray).  K: (3, 3) the image's intrinsics.
+          image: (H, W, 3) uint8 RGB, (H, W) gray, or float in [0, 1] (see the module doc for
+            what is refused).  K: (3, 3) the image's intrinsics.
           boxes: (N, 4) [x, y, w, h] px (BOP convention).  scores: (N,) detection scores.
           solver: a :class:`zebrajax.pose.pnp.SolverConfig`; or None for the ``pnp`` section of the
             training config (the paper's RANSAC/EPnP, 2 px, where it has none); or a name of
@@ -172,10 +291,20 @@ class Predictor:
             "postprocess_pnp_s" and the raw "outputs" (mask logits, code logits, affines) of the
             boxes, as NumPy arrays.
         """
-        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+        image = check_image(image)
+        K = check_K(K)
+        all_boxes, all_scores = check_boxes(boxes, scores)
+        if len(all_boxes) == 0:
+            return []
+        h_img, w_img = image.shape[:2]
+        problems = [box_problem(b, w_img, h_img) for b in all_boxes]
+        good = [i for i, p in enumerate(problems) if not p]
+        boxes = all_boxes[good]
+        scores = None if all_scores is None else all_scores[good]
         n = len(boxes)
         if n == 0:
-            return []
+            return [_failed(p, 0.0 if all_scores is None else float(all_scores[i]))
+                    for i, p in enumerate(problems)]
         if not 0 <= ignore_bits < self.bits:
             raise ValueError(f"ignore_bits must be in [0, {self.bits}), got {ignore_bits}")
         if self.radix != 2 and ignore_bits % (self.radix.bit_length() - 1):
@@ -198,18 +327,21 @@ class Predictor:
             timings["crop_network_s"] = t1 - t0
             timings["postprocess_pnp_s"] = time.perf_counter() - t1
             timings["outputs"] = (np.asarray(mask)[:n], np.asarray(codes)[:n], affines[:n])
-        out = []
+        solved = []
         for i in range(n):
             ok = int(reason[i]) == 0
             nc = int(ncorr[i])
-            if scores is not None:
-                score = float(np.asarray(scores).reshape(-1)[i])
-            else:
-                score = float(inl[i]) / nc if nc else 0.0
-            out.append(Pose(R=R[i].astype(np.float64), t=t[i].astype(np.float64), score=score,
-                            inliers=int(inl[i]), correspondences=nc, ok=ok,
-                            reason="" if ok else ("empty mask" if nc == 0 else
-                                                  pnp.FAIL_REASONS[int(reason[i])])))
+            score = float(scores[i]) if scores is not None else (float(inl[i]) / nc if nc else 0.0)
+            Ri, ti = R[i].astype(np.float64), t[i].astype(np.float64)
+            why = "" if ok else ("empty mask" if nc == 0 else pnp.FAIL_REASONS[int(reason[i])])
+            if ok:
+                why = pose_problem(Ri, ti, K, boxes[i])
+            solved.append(Pose(R=Ri, t=ti, score=score, inliers=int(inl[i]), correspondences=nc,
+                               ok=not why, reason=why))
+        out, it = [], iter(solved)
+        for i, p in enumerate(problems):
+            out.append(_failed(p, 0.0 if all_scores is None else float(all_scores[i])) if p
+                       else next(it))
         return out
 
 
