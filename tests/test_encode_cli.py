@@ -94,3 +94,18 @@ def test_an_encoding_of_another_mesh_is_refused(tmp_path, capsys):
     assert "another mesh" in err and "obj_000001.npz" in err and str(b) in err
     assert encode.main(["--models", str(a), "--out", str(out), "--bits", "6",
                         "--objects", "1"]) == 0  # its own mesh: skipped as before
+
+
+def test_force_is_refused_for_an_encoding_that_labels_were_rendered_from(tmp_path, capsys):
+    from zebrajax.rendering import labels
+
+    models = tmp_path / "models"
+    demo.write_models(models, obj_ids=(1,))
+    out = tmp_path / "zebrajax_codes"
+    assert encode.main(["--models", str(models), "--out", str(out), "--bits", "6"]) == 0
+    labels._check_manifest(str(tmp_path / "train_pbr_codes"), {1: str(out / "obj_000001.npz")})
+    capsys.readouterr()
+    assert encode.main(["--models", str(models), "--out", str(out), "--bits", "8", "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "--force refused" in err and "train_pbr_codes" in err
+    assert encoding.load(out / "obj_000001.npz").bits == 6  # untouched

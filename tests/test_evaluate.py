@@ -58,8 +58,18 @@ def test_detections_and_errors_name_the_file(tmp_path):
                               "score": 0.5}]))
     d = detections.load_detections(str(p))
     assert d[(1, 2)][0][0] == 3 and d[(1, 2)][0][1].tolist() == [1, 2, 3, 4]
-    p.write_text(json.dumps([{"scene_id": 1}]))
-    with pytest.raises(ValueError, match="d.json: detection 0"):
+    # bad entries are skipped, each named with its index and reason; the good ones stay
+    good = {"scene_id": 1, "image_id": 2, "category_id": 3, "bbox": [1, 2, 3, 4], "score": 0.5}
+    p.write_text(json.dumps([{"scene_id": 1}, {**good, "bbox": [1, 2, float("nan"), 4]}, good,
+                             {**good, "bbox": [1, 2, -3, 4]}, {**good, "score": None},
+                             {**good, "bbox": [1, 2, 3]}]).replace("NaN", "NaN"))
+    d, skipped = detections.load_detections_checked(str(p), warn=False)
+    assert len(d[(1, 2)]) == 1
+    assert [s["entry"] for s in skipped] == [0, 1, 3, 4, 5]
+    assert "missing field" in skipped[0]["reason"] and "not finite" in skipped[1]["reason"]
+    assert "non-positive" in skipped[2]["reason"] and "4 numbers" in skipped[4]["reason"]
+    p.write_text(json.dumps("not detections"))
+    with pytest.raises(ValueError, match="d.json"):
         detections.load_detections(str(p))
 
 
@@ -83,6 +93,12 @@ def test_network_path_end_to_end(tmp_path):
     out = tmp_path / "run" / "eval_test"
     assert (out / "results.json").is_file() and (out / "results.csv").is_file()
     assert (out / "pictures" / "per_bit_error.png").is_file()
+    times = {}
+    for line in (out / "zebrajax_demo-test.csv").read_text().splitlines()[1:]:
+        scene, im, *_, time = line.split(",")
+        times.setdefault((scene, im), set()).add(time)
+    assert all(len(v) == 1 for v in times.values())  # one time per image (the BOP toolkit's rule)
+    assert res["mean"]["bop19"]["targets"] == res["mean"]["instances"]
     assert list((out / "pictures").glob("*_bits.png"))
 
 

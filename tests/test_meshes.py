@@ -96,3 +96,38 @@ def test_validate_messages():
     bad[0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         meshes.validate(meshes.Mesh(bad, np.array([[0, 1, 2]]), None, "n.ply"))
+
+
+def test_unreferenced_vertices_are_dropped_and_counted(tmp_path):
+    import trimesh
+
+    box = trimesh.creation.box(extents=(40, 40, 40))
+    stray = np.array([[987.0, 0, 0], [0, 900.0, 0]])  # e.g. points of a scanned table
+    m = trimesh.Trimesh(np.concatenate([box.vertices, stray]), box.faces, process=False)
+    m.export(tmp_path / "obj_000001.ply")
+    got = meshes.load_mesh(tmp_path / "obj_000001.ply")
+    assert got.dropped_vertices == 2 and got.num_vertices == 8
+    assert np.abs(got.vertices).max() == 20.0  # the stray points are gone
+    np.testing.assert_allclose(meshes.face_areas(got.vertices, got.faces).sum(), box.area)
+
+
+def test_sizes_in_metres_or_unlike_models_info_are_errors(tmp_path):
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.09, 0.06, 0.03))  # metres
+    box.export(tmp_path / "m.ply")
+    with pytest.raises(ValueError, match="m.ply.*metres"):
+        meshes.check_size(meshes.load_mesh(tmp_path / "m.ply"))
+    mm = meshes.load_mesh(tmp_path / "m.ply")
+    mm = meshes.Mesh(mm.vertices * 1000, mm.faces, None, str(tmp_path / "mm.ply"))
+    d = float(np.linalg.norm([90, 60, 30]))
+    assert meshes.check_size(mm, d) == pytest.approx(d)  # the box's diagonal, exactly
+    with pytest.raises(ValueError, match="models_info.json says"):
+        meshes.check_size(mm, 1.2 * d)
+
+
+def test_diameter_brute_force():
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(400, 3)) * [50, 20, 10]
+    brute = np.sqrt(((v[:, None] - v[None]) ** 2).sum(-1).max())
+    assert meshes.diameter(v) == pytest.approx(brute)

@@ -50,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"({r['subdivisions']} subdivisions), 2^{args.bits} groups of "
                 f"{r['group_size'][0]}-{r['group_size'][1]} vertices, {r['seconds']:.2f} s -> {r['path']}"
             )
+            if r["dropped_vertices"]:
+                print(f"         {r['dropped_vertices']} vertices that no face uses were left out")
         else:
             print(f"obj {r['obj_id']:>3}: {r['status']} -> {r['path']}")
     return 0

@@ -6,6 +6,8 @@
 Prepares the data (synthesis if configured, encodings, code maps), then trains one network per
 object (``objects`` in the config) in ``{workdir}/obj_{id:06d}/`` (:mod:`zebrajax.training.loop`).
 Re-running the same command resumes from the newest checkpoint; a finished object is skipped.
+A resumed run whose config differs in a field that changes the result is an error listing the
+fields, unless ``--allow-config-change`` names them (:mod:`zebrajax.training.resume`).
 With ``val_every`` and ``val_split`` set, the network is scored (ADD(-S) recall on GT boxes) every
 ``val_every`` steps and the best one so far is kept in ``obj_XXXXXX/best/`` with ``best.json``
 (:mod:`zebrajax.evaluation.validation`).
@@ -23,10 +25,10 @@ from zebrajax.evaluation import validation
 from zebrajax.training import loop
 
 
-def train_and_evaluate(cfg, workdir: str, progress: bool = True) -> dict:
+def train_and_evaluate(cfg, workdir: str, progress: bool = True, allow_config_change=()) -> dict:
     """What the command does, as a function: prepare, then train every object (validating where
     the config says); returns {obj_id: last metrics}."""
-    return loop.train_all(cfg, workdir, validation.make_validator, progress)
+    return loop.train_all(cfg, workdir, validation.make_validator, progress, allow_config_change)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,6 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. num_steps=1000")
     p.add_argument("--workdir", default=None, help="output folder (default runs/<config name>)")
     p.add_argument("--config-arg", default=None, help="argument passed to get_config(arg)")
+    p.add_argument("--allow-config-change", default="",
+                   help="comma-separated config fields that may differ from the saved run's "
+                        "when resuming (any other result-changing difference is an error)")
     args = p.parse_intermixed_args(argv)  # options may come before or after the overrides
     try:
         cfg = config_lib.load(args.config, args.overrides, args.config_arg)
@@ -43,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     workdir = args.workdir or os.path.join("runs", os.path.splitext(os.path.basename(args.config))[0])
     try:
-        results = train_and_evaluate(cfg, workdir)
+        allowed = tuple(k.strip() for k in args.allow_config_change.split(",") if k.strip())
+        results = train_and_evaluate(cfg, workdir, allow_config_change=allowed)
     except (loop.TrainingDiverged, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

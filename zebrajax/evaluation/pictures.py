@@ -11,8 +11,8 @@ from zebrajax.evaluation import metrics
 
 
 def overlay(image, K, est, gt, pts) -> np.ndarray:
-    """GT points in green, estimate in magenta."""
-    out = image.copy()
+    """GT points in green, estimate in magenta (an (H, W) gray image becomes RGB)."""
+    out = np.repeat(image[:, :, None], 3, axis=2) if image.ndim == 2 else image.copy()
     sub = pts[:: max(1, len(pts) // 3000)]
     for (R, t), col in ((gt, (0, 255, 0)), (est, (255, 0, 255))):
         if R is None:

@@ -56,7 +56,8 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     split = cfg.test_split
     out_dir = out_dir or os.path.join(workdir, f"eval_{split}" + ("_labels" if codes_from_labels else ""))
     os.makedirs(out_dir, exist_ok=True)
-    dets = detections.load_detections(detections_path) if detections_path else None
+    dets, skipped = (detections.load_detections_checked(detections_path) if detections_path
+                     else (None, []))
     chosen = targets_lib.load(targets, cfg.dataset_root, split)
     labels_dir = None
     if codes_from_labels:  # ground-truth code maps (and masks where missing)
@@ -113,6 +114,7 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
                       "threshold_units": solver_cfg.threshold_units,
                       "iterations": solver_cfg.iterations, "refine": solver_cfg.refine},
               "detections": detections_path or "ground-truth bbox_visib",
+              "detections_skipped": len(skipped), "detections_skipped_first": skipped[:20],
               "codes_from_labels": codes_from_labels, "ignore_bits": ignore_bits,
               "targets": chosen.name,
               "symmetric_obj_ids": list(ds.symmetric_obj_ids) if ds else [],

@@ -14,6 +14,11 @@ A checkpoint at step N holds four items:
 Restoring it and continuing reproduces an uninterrupted run exactly.  Orbax finalises a
 checkpoint by an atomic rename: a run killed while saving leaves the previous checkpoint intact.
 
+A damaged newest step (a file missing or truncated by a full disk or a copy) is reported with
+its path and the previous intact step is used, with a warning (:func:`restore_variables`,
+:func:`restore_training` without an explicit step); an explicit step that cannot be read is an
+error naming its path.
+
 Checkpoints written before this layout hold one ``state`` item (the whole train state, with an
 unused ``rng`` field); :func:`restore_variables` and :func:`restore_training` read those too.
 """
@@ -22,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 
 import jax
 import orbax.checkpoint as ocp
@@ -73,27 +79,77 @@ def _restore_legacy(mngr: ocp.CheckpointManager, step: int, abstract: dict) -> d
         s, "sharding", None) is not None else jax.numpy.asarray(a), out, abstract)
 
 
+class DamagedCheckpoint(ValueError):
+    """A checkpoint step that exists but cannot be read."""
+
+
+def _newest_intact(mngr: ocp.CheckpointManager, step: int | None, restore):
+    """``restore(step)`` of ``step``, or without one of the newest step that reads, warning
+    about each damaged newer one; None without any checkpoint."""
+    if step is not None:
+        try:
+            return restore(step)
+        except Exception as e:  # orbax / tensorstore raise many types for a damaged step
+            raise DamagedCheckpoint(f"checkpoint {_step_dir(mngr, step)} cannot be read: "
+                                    f"{type(e).__name__}: {str(e)[:300]}") from None
+    steps = sorted(mngr.all_steps(), reverse=True)
+    if not steps:
+        return None
+    damaged = []
+    for s in steps:
+        try:
+            out = restore(s)
+        except Exception as e:
+            damaged.append(_step_dir(mngr, s))
+            print(f"warning: checkpoint {_step_dir(mngr, s)} is damaged ({type(e).__name__}: "
+                  f"{str(e)[:200]}); trying the previous step", file=sys.stderr)
+            continue
+        if damaged:
+            print(f"warning: using checkpoint {_step_dir(mngr, s)} (step {s}) instead of the "
+                  f"damaged {', '.join(damaged)}", file=sys.stderr)
+        return out
+    raise DamagedCheckpoint(f"no checkpoint of {mngr.directory} can be read (damaged: "
+                            f"{', '.join(damaged)})")
+
+
+def quarantine(mngr: ocp.CheckpointManager, newer_than: int) -> list[str]:
+    """Move the step folders newer than ``newer_than`` (damaged ones that a resumed run would
+    otherwise collide with) to ``damaged_{step}`` beside them; returns the new paths."""
+    moved = []
+    for s in sorted(mngr.all_steps()):
+        if s > newer_than:
+            dst = os.path.join(os.fspath(mngr.directory), f"damaged_{s}")
+            os.replace(_step_dir(mngr, s), dst)
+            moved.append(dst)
+    if moved:
+        mngr.reload()
+    return moved
+
+
 def restore_variables(mngr: ocp.CheckpointManager, abstract_variables: dict,
                       step: int | None = None) -> tuple[int, dict] | None:
-    """(step, {"params", "batch_stats"}) of ``step`` (default: the latest), or None without any
-    checkpoint.  Reads nothing of the optimizer state."""
-    step = mngr.latest_step() if step is None else step
-    if step is None:
-        return None
+    """(step, {"params", "batch_stats"}) of ``step`` (default: the newest intact one), or None
+    without any checkpoint.  Reads nothing of the optimizer state."""
+    return _newest_intact(mngr, step, lambda s: (s, _restore_variables(mngr, abstract_variables, s)))
+
+
+def _restore_variables(mngr, abstract_variables, step):
     if _is_legacy(mngr, step):
-        return step, _restore_legacy(mngr, step, abstract_variables)
+        return _restore_legacy(mngr, step, abstract_variables)
     r = mngr.restore(step, args=ocp.args.Composite(
         variables=ocp.args.StandardRestore(abstract_variables)))
-    return step, r["variables"]
+    return r["variables"]
 
 
 def restore_training(mngr: ocp.CheckpointManager, abstract_variables: dict,
                      abstract_train: dict, step: int | None = None):
-    """(variables, train, data_state, config) of ``step`` (default: the latest), or None without
-    any checkpoint."""
-    step = mngr.latest_step() if step is None else step
-    if step is None:
-        return None
+    """(variables, train, data_state, config) of ``step`` (default: the newest intact one), or
+    None without any checkpoint."""
+    return _newest_intact(mngr, step, lambda s: _restore_training(
+        mngr, abstract_variables, abstract_train, s))
+
+
+def _restore_training(mngr, abstract_variables, abstract_train, step):
     if _is_legacy(mngr, step):
         both = _restore_legacy(mngr, step, {**abstract_variables, **abstract_train})
         r = mngr.restore(step, args=ocp.args.Composite(data=ocp.args.JsonRestore(),
@@ -105,6 +161,18 @@ def restore_training(mngr: ocp.CheckpointManager, abstract_variables: dict,
         train=ocp.args.StandardRestore(abstract_train),
         data=ocp.args.JsonRestore(), config=ocp.args.JsonRestore()))
     return r["variables"], r["train"], r["data"], r["config"]
+
+
+def saved_config(mngr: ocp.CheckpointManager) -> dict | None:
+    """The config JSON of the newest step whose config can be read (no arrays are read)."""
+    for s in sorted(mngr.all_steps(), reverse=True):
+        path = os.path.join(_step_dir(mngr, s), "config", "metadata")
+        try:
+            with open(path) as f:
+                return json.load(f)
+        except (OSError, ValueError):
+            continue
+    return None
 
 
 def read_config(workdir: str, subdir: str = CHECKPOINTS) -> dict | None:

@@ -291,6 +291,8 @@ def synthesize(cfg: SynthConfig, out: str, images: int, split: str = "train_pbr"
             raise ValueError(f"{os.path.join(models_dir, 'models_info.json')}: no entry for obj {o}")
         if not os.path.isfile(bop.model_path(models_dir, o)):
             raise FileNotFoundError(f"expected model not found: {bop.model_path(models_dir, o)}")
+    for o in obj_ids:  # a model in metres, or not the one models_info.json describes
+        meshes.check_size(meshes.load_mesh(bop.model_path(models_dir, o)), info[o].diameter)
     if progress:
         for message in check_colours(models_dir, obj_ids):
             print(f"synthesize: {message}", file=sys.stderr)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import os
 import re
 import sys
@@ -76,9 +77,41 @@ def _existing_matches(path: str, bits: int, seed: int, mesh_path: str | None = N
     if got != (encoding.FORMAT_VERSION, bits, seed):
         raise ValueError(
             f"{path}: exists with format_version/bits/seed {got}, asked for "
-            f"{(encoding.FORMAT_VERSION, bits, seed)}; re-run with --force to replace it"
+            f"{(encoding.FORMAT_VERSION, bits, seed)}; encode into another folder (training: "
+            f"codes_dir={{dataset_root}}/zebrajax_codes_{bits}, with its own labels_suffix), "
+            "since labels and trained runs made from this file depend on it"
         )
     return True
+
+
+def _info_diameter(mesh_path: str, obj_id: int) -> float | None:
+    """The object's diameter in the ``models_info.json`` beside its mesh, if there is one."""
+    path = os.path.join(os.path.dirname(os.path.abspath(mesh_path)), "models_info.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        info = json.load(f)
+    entry = info.get(str(obj_id))
+    return float(entry["diameter"]) if isinstance(entry, dict) and "diameter" in entry else None
+
+
+def labels_using(path: str) -> list[str]:
+    """The label folders beside the encodings folder (``{dataset_root}/*/encodings.json``, as
+    :mod:`zebrajax.rendering.labels` records them) that were rendered from encoding ``path``."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(path)))
+    out = []
+    for name in sorted(os.listdir(root)) if os.path.isdir(root) else []:
+        manifest = os.path.join(root, name, "encodings.json")
+        if os.path.isfile(manifest):
+            try:
+                with open(manifest) as f:
+                    entries = json.load(f)
+            except (OSError, ValueError):
+                continue
+            if any(isinstance(e, dict) and e.get("file") == os.path.abspath(path)
+                   for e in entries.values()):
+                out.append(os.path.join(root, name))
+    return out
 
 
 def encode_folder(
@@ -100,9 +133,16 @@ def encode_folder(
         if not force and _existing_matches(out, bits, seed, None if demo else models[obj_id]):
             rows.append({"obj_id": obj_id, "status": "skipped (exists)", "path": out})
             continue
+        if force and os.path.exists(out) and labels_using(out):
+            raise ValueError(
+                f"{out}: --force refused: the labels in {', '.join(labels_using(out))} were "
+                "rendered from it (and runs trained on them keep a copy); encode into another "
+                "--out, or delete those labels first")
         bar.set_postfix_str(f"obj {obj_id}")
         t0 = time.perf_counter()
         mesh = demo_lib.demo_mesh(obj_id) if demo else meshes.load_mesh(models[obj_id])
+        if not demo:
+            meshes.check_size(mesh, _info_diameter(models[obj_id], obj_id))
         enc = encoding.encode_mesh(mesh, bits=bits, seed=seed)
         if not demo:
             enc = dataclasses.replace(enc, source_sha256=file_sha256(models[obj_id]))
@@ -113,6 +153,7 @@ def encode_folder(
             "vertices_before": enc.source_vertices, "vertices_after": int(enc.vertices.shape[0]),
             "faces_after": int(enc.faces.shape[0]), "subdivisions": enc.subdivisions,
             "group_size": (int(sizes.min()), int(sizes.max())),
+            "dropped_vertices": mesh.dropped_vertices,
             "seconds": time.perf_counter() - t0,
         })
     return rows

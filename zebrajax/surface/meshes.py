@@ -21,12 +21,14 @@ class Mesh:
       faces: (F, 3) int64 vertex indices.
       vertex_colors: (N, 3) uint8 RGB, or None when the file has none (texture-only models).
       source: the file it came from ("" for meshes built in code).
+      dropped_vertices: vertices of the file that no face used (left out by :func:`load_mesh`).
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     vertex_colors: np.ndarray | None = None
     source: str = ""
+    dropped_vertices: int = 0
 
     @property
     def num_vertices(self) -> int:
@@ -75,8 +77,10 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     """Read a triangle mesh (mm) with trimesh, keeping the file's vertex order.
 
     Coincident vertices (split in the file only because of UV seams or normals) are merged, so
-    that every surface point is one vertex of the encoding.  Degenerate (zero-area) faces are kept:
-    they never render, and dropping them would change face indices.
+    that every surface point is one vertex of the encoding; vertices no face uses (stray points,
+    e.g. of a scanned table) are dropped and counted in ``dropped_vertices``, since they are not
+    on the surface.  Degenerate (zero-area) faces are kept: they never render, and dropping them
+    would change face indices.
 
     Raises:
       ValueError: the file is missing, unreadable, not a triangle mesh, empty or degenerate.
@@ -103,7 +107,50 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
         if vc.shape[0] == vertices.shape[0]:
             colors = vc[:, :3].astype(np.uint8)
     mesh = validate(Mesh(vertices, faces, colors, path))
-    return merge_coincident(mesh)
+    return drop_unreferenced(merge_coincident(mesh))
+
+
+def drop_unreferenced(mesh: Mesh) -> Mesh:
+    """The mesh without the vertices no face uses (order kept, faces re-indexed)."""
+    used = np.zeros(mesh.num_vertices, bool)
+    used[mesh.faces.reshape(-1)] = True
+    if used.all():
+        return mesh
+    new_index = np.cumsum(used) - 1
+    colors = None if mesh.vertex_colors is None else mesh.vertex_colors[used]
+    return Mesh(mesh.vertices[used], new_index[mesh.faces], colors, mesh.source,
+                mesh.dropped_vertices + int((~used).sum()))
+
+
+def diameter(vertices: np.ndarray) -> float:
+    """The largest distance between two vertices (over the convex hull's vertices)."""
+    v = np.asarray(vertices, np.float64)
+    if len(v) > 50:
+        try:
+            from scipy.spatial import ConvexHull
+
+            v = v[ConvexHull(v).vertices]
+        except Exception:  # flat or degenerate point sets: all vertices, in chunks
+            pass
+    best = 0.0
+    for i in range(0, len(v), 1000):
+        d = ((v[i:i + 1000, None] - v[None]) ** 2).sum(-1).max()
+        best = max(best, float(d))
+    return float(np.sqrt(best))
+
+
+def check_size(mesh: Mesh, expected_diameter: float | None = None, where: str = "") -> float:
+    """The mesh's diameter (mm); a ValueError naming the file when it looks like metres
+    (under 5 mm) or disagrees with ``expected_diameter`` (models_info.json) by over 10 %."""
+    name = where or mesh.source or "<mesh>"
+    d = diameter(mesh.vertices)
+    if d < 5.0:
+        raise ValueError(f"{name}: the model is {d:.3g} across; zebrajax works in millimetres "
+                         "(BOP's unit): is it in metres? Scale it by 1000")
+    if expected_diameter is not None and abs(d - expected_diameter) > 0.1 * expected_diameter:
+        raise ValueError(f"{name}: the mesh's diameter is {d:.1f} mm but models_info.json says "
+                         f"{expected_diameter:.1f} mm (over 10 % apart): a wrong file or unit?")
+    return d
 
 
 def merge_coincident(mesh: Mesh) -> Mesh:

@@ -32,7 +32,7 @@ from zebrajax.data.transforms import TrainTransform
 from zebrajax.model import backbone, checkpoint, network, weights
 from zebrajax.model.losses import LossConfig
 from zebrajax.rendering.synthesis import SynthConfig
-from zebrajax.training import logger, sharding
+from zebrajax.training import logger, resume, sharding
 from zebrajax.training import state as state_lib
 from zebrajax.training.step import train_step
 
@@ -81,13 +81,23 @@ def keep_encoding(cfg, workdir: str, obj_id: int) -> None:
     os.replace(dst + ".tmp", dst)
 
 
-def restore_or_init(cfg, mngr, obj_id: int, tx, sharding_):
+def restore_or_init(cfg, mngr, obj_id: int, tx, sharding_, allow_config_change=(),
+                    where: str = ""):
     """(state, data_state or None): the newest checkpoint of ``mngr``, else a fresh state (a
-    resumed or finished run never compiles the initialisation)."""
+    resumed or finished run never compiles the initialisation).  A resumed run's saved config
+    must agree with ``cfg`` (:func:`zebrajax.training.resume.check`)."""
+    saved = checkpoint.saved_config(mngr)
+    if saved is not None:  # before any array is read: a changed network is named, not a shape
+        for k, (a, b) in resume.check(saved, cfg, allow_config_change, where).items():
+            print(f"warning: {where}: resuming with {k} changed from {a!r} to {b!r} "
+                  "(--allow-config-change)", file=sys.stderr)
     abstract = state_lib.abstract(cfg, tx, sharding_)
     restored = checkpoint.restore_training(mngr, abstract.variables, abstract.train_items)
     if restored is not None:
         variables, train, data_state, _ = restored
+        # Damaged newer steps (skipped with a warning) move aside: training rewrites them.
+        for path in checkpoint.quarantine(mngr, int(train["step"])):
+            print(f"warning: moved the damaged checkpoint to {path}", file=sys.stderr)
         return state_lib.TrainState.from_items(variables, train), data_state
     rng = jax.random.fold_in(jax.random.key(cfg.seed), obj_id)
     state = jax.jit(partial(state_lib.create, cfg, tx=tx), out_shardings=sharding_)(rng)
@@ -101,7 +111,8 @@ def _diverged(obj_id: int, since: int, done: int, mngr, workdir: str) -> Trainin
         "good state")
 
 
-def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool = True) -> dict:
+def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool = True,
+                 allow_config_change=()) -> dict:
     """Train (or resume) the network of one object.  Returns the last logged metrics (with
     ``best``, the validator's best, when there is one)."""
     os.makedirs(workdir, exist_ok=True)
@@ -116,7 +127,7 @@ def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool 
     if latest is not None and latest >= cfg.num_steps:  # finished (or a converted network)
         mngr.close()
         return {"step": int(latest), "status": "finished"}
-    state, data_state = restore_or_init(cfg, mngr, obj_id, tx, repl)
+    state, data_state = restore_or_init(cfg, mngr, obj_id, tx, repl, allow_config_change, workdir)
     start = int(state.step)
     cfg_json = json.loads(cfg.to_json())
     it = pipeline.make_train_iterator(build_data(cfg, obj_id), num_workers=cfg.num_workers)
@@ -198,7 +209,8 @@ def check_sections(cfg) -> None:
         backbone.check_net(cfg.net)
 
 
-def train_all(cfg, workdir: str, make_validator=None, progress: bool = True) -> dict:
+def train_all(cfg, workdir: str, make_validator=None, progress: bool = True,
+              allow_config_change=()) -> dict:
     """Prepare the data (process 0), then train every object of the config in turn; returns
     {obj_id: last metrics}.  ``make_validator(cfg, obj_workdir, obj_id)`` gives each object's
     validator (or None)."""
@@ -211,5 +223,6 @@ def train_all(cfg, workdir: str, make_validator=None, progress: bool = True) -> 
     for obj_id in cfg.objects:
         wd = object_workdir(workdir, int(obj_id))
         validator = make_validator(cfg, wd, int(obj_id)) if make_validator else None
-        results[int(obj_id)] = train_object(cfg, wd, int(obj_id), validator, progress)
+        results[int(obj_id)] = train_object(cfg, wd, int(obj_id), validator, progress,
+                                            allow_config_change)
     return results
