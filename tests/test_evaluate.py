@@ -99,6 +99,16 @@ def test_network_path_end_to_end(tmp_path):
         times.setdefault((scene, im), set()).add(time)
     assert all(len(v) == 1 for v in times.values())  # one time per image (the BOP toolkit's rule)
     assert res["mean"]["bop19"]["targets"] == res["mean"]["instances"]
+    # The same test images as 16-bit grayscale PNGs (T-LESS / ITODD-like): every stage works.
+    import cv2
+
+    for jpg in (tmp_path / "data" / "test").rglob("rgb/*.jpg"):
+        gray16 = cv2.cvtColor(cv2.imread(str(jpg)), cv2.COLOR_BGR2GRAY).astype(np.uint16) * 257
+        cv2.imwrite(str(jpg.with_suffix(".png")), gray16)
+    res16 = report.run(cfg, str(tmp_path / "run"), out_dir=str(tmp_path / "eval16"),
+                       progress=False)
+    assert res16["mean"]["instances"] == res["mean"]["instances"]
+    assert (tmp_path / "eval16" / "results.json").is_file()
     assert list((out / "pictures").glob("*_bits.png"))
 
 

@@ -9,10 +9,11 @@ Layer 0, geometry and formats (NumPy; no jax):
                     overrides)``, ``restore(saved)``.  Sections go whole into their dataclasses.
   surface/          the object's surface and its codes
     codes           class ids <-> bit planes and radix digits
-    meshes          mesh loading, validation, midpoint upsampling
+    meshes          mesh loading, validation, size checks, midpoint upsampling
     encoding        hierarchical balanced 2-means codes (``SurfaceEncoding``) and their .npz
     folder          a BOP models folder: find the meshes, encode them all
     official        the official ``Class_CorresPoint*.txt`` code table as an encoding
+    symmetry        canonical poses of symmetric objects (symmetry-aware labels)
     demo            built-in demo objects generated in code
   formats/          files
     bop             BOP dataset I/O and per-dataset facts (objects, symmetries)
@@ -23,6 +24,8 @@ Layer 1, rendering (pyrender over EGL, headless):
   rendering/renderer  ``Renderer``: exact code maps, depth, shaded RGB
   rendering/annotate  masks and ``scene_gt_info`` as the BOP toolkit computes them
   rendering/labels    code maps (and missing masks) of a BOP split, resumable
+  rendering/photo     backgrounds, textures, light colours, camera effects
+  rendering/scenes    what an image shows: poses, table-top scenes, props, lights
   rendering/synthesis synthetic BOP scenes from CAD models (``SynthConfig``), resumable
 
 Layer 2, data (grain; no jax):
@@ -40,11 +43,13 @@ Layer 3, the model:
   model/interop     official tensor names and layouts <-> Flax
   model/official    official state dicts -> variables, checked key by key
   model/backbone    PyTorch weight files, the ImageNet ResNet-34 backbone
+  model/weights     where backbone_weights comes from: a path, or torchvision's (downloaded)
 
 Layer 4, training and inference, side by side (neither imports the other):
   training/state    ``TrainState`` (params, BN statistics, Adam state, step, EMA histogram)
   training/step     the pure, jitted train step
   training/loop     the resumable loop; validation is injected (``train_all``)
+  training/resume   a resumed run's config against the saved one
   training/logger   metrics.jsonl + TensorBoard, process 0 only
   training/sharding data parallel over devices and hosts
   pose/pnp          2D-3D correspondences on device, OpenCV PnP through ``jax.pure_callback``
@@ -55,6 +60,7 @@ Layer 5, evaluation:
   evaluation/scoring     one object on a split: instances, boxes, matching, scores
   evaluation/report      every object of a config; results.json/csv, pictures
   evaluation/validation  the validator of training that keeps best/
+  evaluation/targets     which instances are scored (BOP19 targets, keyframes, all)
   evaluation/detections, pictures, label_net (ground-truth codes in place of the network)
 
 Layer 6, entry points (``python -m zebrajax.X``) and the public API:

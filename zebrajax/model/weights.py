@@ -10,9 +10,10 @@ file (:func:`zebrajax.model.backbone.read_state_dict` reads it).
 
 from __future__ import annotations
 
-import hashlib
 import os
 import urllib.request
+
+from zebrajax.surface.folder import file_sha256
 
 TORCHVISION = "torchvision"
 TORCHVISION_URL = "https://download.pytorch.org/models/resnet34-333f7ec4.pth"
@@ -25,14 +26,6 @@ def cache_dir() -> str:
         return os.environ["ZEBRAJAX_CACHE"]
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(base, "zebrajax")
-
-
-def sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _urlretrieve(url: str, path: str) -> None:
@@ -71,7 +64,7 @@ def resolve(spec: str, cache: str | None = None, fetch=_urlretrieve) -> str:
 
 
 def _check(path: str, what: str) -> None:
-    digest = sha256(path)
+    digest = file_sha256(path)
     if not digest.startswith(TORCHVISION_SHA256_PREFIX):
         bad = f"{path}.bad"
         os.replace(path, bad)

@@ -17,7 +17,6 @@ encodings it used in ``{out}/encodings.json``; a later run with different encodi
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import multiprocessing
 import os
@@ -31,7 +30,7 @@ from zebrajax.formats import bop, codemap
 from zebrajax.rendering.annotate import SceneAnnotator
 from zebrajax.rendering.renderer import Renderer
 from zebrajax.surface import encoding, meshes, symmetry
-from zebrajax.surface.folder import output_path
+from zebrajax.surface.folder import file_sha256, output_path
 
 _WORKER: dict = {}  # per worker process: renderers and loaded models (see _init_worker)
 
@@ -51,11 +50,6 @@ class ImageTask:
     # (gt_id, R 9 floats, t 3 floats): the poses code maps are rendered at where they differ
     # from the ground truth (symmetry-aware labels: the canonical pose)
     code_poses: tuple = ()
-
-
-def _sha256(path: str) -> str:
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def _code_path(task: ImageTask, gt_id: int) -> str:
@@ -228,7 +222,7 @@ def _check_manifest(out_dir: str, encodings: dict[int, str], symmetry_aware: boo
     current = {}
     for obj_id, p in sorted(encodings.items()):
         with np.load(p, allow_pickle=False) as z:
-            current[str(obj_id)] = {"file": os.path.abspath(p), "sha256": _sha256(p),
+            current[str(obj_id)] = {"file": os.path.abspath(p), "sha256": file_sha256(p),
                                     "bits": int(z["bits"]), "seed": int(z["seed"])}
         if symmetry_aware:
             current[str(obj_id)]["symmetry_aware"] = True

@@ -7,12 +7,14 @@ Writes a complete BOP dataset root: ``OUT/models/`` (a copy of the meshes + mode
 :class:`zebrajax.rendering.annotate.SceneAnnotator`).  It is ready for ``zebrajax.render_labels`` and training.
 
 Each image shows several objects of the folder, close together so that they occlude each other,
-with uniformly random rotations (the whole view sphere) at distances where their image size is
-realistic, random lights (intensity, colour, direction), the meshes' vertex colours or textures
-(a random grey-ish tint when a model has neither), a random background (procedural textures;
-half of them replaced by crops of ``--backgrounds DIR`` images, or of scikit-image's sample
-photos with ``--backgrounds skimage``) and photometric
-noise.  Image ``i`` depends only on (seed, i), so a run is deterministic and resumable: images
+posed as ``views`` says (:mod:`zebrajax.rendering.scenes`: uniform rotations, upright objects
+seen from above, or table-top scenes with a textured table, distractors and occluders), under
+random lights, in the meshes' vertex colours or textures (a flat grey-ish colour, reported,
+when a model has neither), over a random background (procedural textures; half of them
+replaced by crops of ``--backgrounds DIR`` images, or of scikit-image's sample photos with
+``--backgrounds skimage``), with mild photometric noise or, with ``camera_effects``, a
+camera's white balance, exposure, blur, noise and JPEG (:mod:`zebrajax.rendering.photo`).
+Models in metres, or unlike their ``models_info.json`` diameter, are errors.  Image ``i`` depends only on (seed, i), so a run is deterministic and resumable: images
 already in a scene's ``scene_gt.json`` are kept, the JSON files are rewritten atomically every
 ``--flush`` images.  Objects with few visible pixels stay, marked by their ``visib_fract``.
 """

@@ -1,0 +1,27 @@
+"""experiments/lmo_real_gpu.py: the table-top synthesis fed to the full-size network, one step
+(demo objects at 320x240 and 64 px crops keep it to a CPU minute; the paper net's 256 shapes are
+checked in test_model)."""
+
+import json
+import pathlib
+
+from zebrajax import config
+from zebrajax.training import loop
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_the_gpu_recipe_takes_a_step(tmp_path):
+    cfg = config.load(str(ROOT / "experiments" / "lmo_real_gpu.py"), [
+        f"dataset_root={tmp_path / 'data'}", "synthetic.demo=true", "synthetic.models=",
+        "objects=1", "dataset=demo", "synthetic.images=3", "synthetic.test_images=0",
+        "synthetic.width=320", "synthetic.height=240", "synthetic.workers=1", "num_workers=0",
+        "input_size=64", "split_batch=2", "num_steps=1", "checkpoint_every=1", "log_every=1",
+        "backbone_weights="])  # (the real config downloads ImageNet weights)
+    assert cfg.net.base_width == 64 and tuple(cfg.net.blocks) == (3, 4, 6, 3)
+    assert cfg.synthetic.views == "table" and cfg.synthetic.distractors > 0
+    assert cfg.synthetic.camera_effects and cfg.augment_color
+    out = loop.train_all(cfg, str(tmp_path / "run"), progress=False)
+    assert out[1]["step"] == 1 and out[1]["loss"] > 0
+    rec = json.loads((tmp_path / "data" / "train_pbr" / "synthesis.json").read_text())
+    assert rec["config"]["views"] == "table" and rec["config"]["distractors"] > 0
