@@ -36,7 +36,8 @@ class ObjectFacts:
     diameter: float
     symmetric: bool  # ADD-S (the dataset's symmetric list) instead of ADD
     syms: np.ndarray  # (n, 4, 4) symmetry transforms, for MSSD / MSPD
-    points: np.ndarray  # (N, 3) model vertices, mm
+    points: np.ndarray  # (N, 3) model vertices, mm (ADD(-S), as the ZebraPose paper)
+    eval_points: np.ndarray  # (M, 3) of models_eval/ where it exists (MSSD, MSPD: the toolkit's)
 
 
 @dataclasses.dataclass
@@ -57,8 +58,10 @@ def object_facts(cfg, obj_id: int) -> ObjectFacts:
         raise ValueError(f"{root}/models/models_info.json has no obj {obj_id}")
     ds = bop.DATASETS.get(cfg.dataset)
     pts = meshes.load_mesh(bop.model_path(os.path.join(root, "models"), obj_id)).vertices
+    eval_path = bop.model_path(os.path.join(root, "models_eval"), obj_id)
+    eval_pts = meshes.load_mesh(eval_path).vertices if os.path.isfile(eval_path) else pts
     return ObjectFacts(obj_id, info[obj_id].diameter, bool(ds and ds.is_symmetric(obj_id)),
-                       bop.symmetry_transforms(info[obj_id]), pts)
+                       bop.symmetry_transforms(info[obj_id]), pts, eval_pts)
 
 
 def test_images(cfg, obj_id: int, max_images: int | None = None,
@@ -172,9 +175,10 @@ def instance_row(work: ImageWork, g_id: int, g, info, matched, facts: ObjectFact
     pts, K = facts.points, work.camera.K
     row.update(add_s=add_s, add=metrics.add(pose.R, pose.t, g.R, g.t, pts),
                adi=metrics.adi(pose.R, pose.t, g.R, g.t, pts))
-    row["mssd"] = metrics.mssd(pose.R, pose.t, g.R, g.t, pts, facts.syms)
-    # BOP normalises MSPD to a 640 px wide image.
-    row["mspd"] = metrics.mspd(pose.R, pose.t, g.R, g.t, K, pts, facts.syms) * 640.0 / image_width
+    # MSSD and MSPD on the models_eval points, as the BOP toolkit; MSPD normalised to 640 px.
+    ev = facts.eval_points
+    row["mssd"] = metrics.mssd(pose.R, pose.t, g.R, g.t, ev, facts.syms)
+    row["mspd"] = metrics.mspd(pose.R, pose.t, g.R, g.t, K, ev, facts.syms) * 640.0 / image_width
     row["re_deg"] = metrics.re(pose.R, g.R)
     row["te_mm"] = metrics.te(pose.t, g.t)
     return row
