@@ -1,13 +1,30 @@
 """Faults: a damaged newest checkpoint is reported with its path and the previous intact step
-is used, by inference and by a resumed training run."""
+is used, by inference and by a resumed training run; a resumed run with a changed config names
+the changed fields before reading any array."""
 
 import pathlib
+import shutil
 
 import pytest
 
 from zebrajax import predict
 from zebrajax.training import loop
 from tests.test_train import _cfg
+
+STEPS = ["checkpoint_every=2", "log_every=2"]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A tiny network trained 4 steps (checkpoints at 2 and 4), copied by each test."""
+    root = tmp_path_factory.mktemp("faults")
+    loop.train_all(_cfg(root / "data", ["num_steps=4"] + STEPS), str(root / "run"), progress=False)
+    return root
+
+
+def _copy(trained, tmp_path):
+    shutil.copytree(trained / "run", tmp_path / "run")
+    return tmp_path / "run" / "obj_000001"
 
 
 def _damage(step_dir: pathlib.Path) -> None:
@@ -19,10 +36,8 @@ def _damage(step_dir: pathlib.Path) -> None:
         f.unlink()
 
 
-def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, capfd):
-    cfg = _cfg(tmp_path / "data", ["num_steps=4", "checkpoint_every=2", "log_every=2"])
-    loop.train_all(cfg, str(tmp_path / "run"), progress=False)
-    wd = tmp_path / "run" / "obj_000001"
+def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(trained, tmp_path, capfd):
+    wd = _copy(trained, tmp_path)
     ckpts = wd / "checkpoints"
     assert sorted(int(p.name) for p in ckpts.iterdir() if p.name.isdigit()) == [2, 4]
     _damage(ckpts / "4")
@@ -34,8 +49,8 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, capfd)
     with pytest.raises(ValueError, match=str(ckpts / "4")):  # an explicit step: an error
         predict.load(str(ckpts / "4"))
     # Training resumes from step 2, moves step 4 aside and trains to the end again.
-    cfg6 = _cfg(tmp_path / "data", ["num_steps=6", "checkpoint_every=2", "log_every=2"])
-    loop.train_all(cfg6, str(tmp_path / "run"), progress=False)
+    loop.train_all(_cfg(trained / "data", ["num_steps=6"] + STEPS), str(tmp_path / "run"),
+                   progress=False)
     err = capfd.readouterr().err
     assert "damaged" in err and (ckpts / "damaged_4").is_dir()
     steps = sorted(int(p.name) for p in ckpts.iterdir() if p.name.isdigit())
@@ -43,20 +58,51 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, capfd)
     assert predict.load(str(wd)).checkpoint["step"] == 6
 
 
-def test_resuming_with_a_changed_config_names_the_fields(tmp_path, capfd):
-    cfg = _cfg(tmp_path / "data", ["num_steps=2", "checkpoint_every=2", "log_every=2"])
-    loop.train_all(cfg, str(tmp_path / "run"), progress=False)
-    more = ["num_steps=4", "checkpoint_every=2", "log_every=2"]
+def test_resuming_with_a_changed_config_names_the_fields(trained, tmp_path, capfd):
+    _copy(trained, tmp_path)
+    more = ["num_steps=6"] + STEPS
+    run = str(tmp_path / "run")
     with pytest.raises(ValueError, match="optim.learning_rate: 0.0002 -> 0.001") as e:
-        loop.train_all(_cfg(tmp_path / "data", more + ["optim.learning_rate=1e-3"]),
-                       str(tmp_path / "run"), progress=False)
+        loop.train_all(_cfg(trained / "data", more + ["optim.learning_rate=1e-3"]), run,
+                       progress=False)
     assert "--allow-config-change optim.learning_rate" in str(e.value)
     with pytest.raises(ValueError, match="net.base_width: 8 -> 16"):  # named, not a shape error
-        loop.train_all(_cfg(tmp_path / "data", more + ["net.base_width=16"]),
-                       str(tmp_path / "run"), progress=False)
+        loop.train_all(_cfg(trained / "data", more + ["net.base_width=16"]), run, progress=False)
     capfd.readouterr()
     # bookkeeping fields and num_steps (constant learning rate) may change; named ones too
-    loop.train_all(_cfg(tmp_path / "data", more + ["optim.learning_rate=1e-3", "log_every=1"]),
-                   str(tmp_path / "run"), progress=False,
-                   allow_config_change=("optim.learning_rate",))
+    loop.train_all(_cfg(trained / "data", more + ["optim.learning_rate=1e-3", "log_every=1"]),
+                   run, progress=False, allow_config_change=("optim.learning_rate",))
     assert "optim.learning_rate changed from 0.0002 to 0.001" in capfd.readouterr().err
+
+
+def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, monkeypatch):
+    """A network whose logged mask fraction is 0 early starts again from another
+    initialisation (the attempt set aside); the restarted one trains to the end."""
+    import jax
+    import numpy as np
+
+    import zebrajax.training.loop as loop_mod
+    from zebrajax.training import state as state_lib
+
+    wd = tmp_path / "run" / "obj_000001"
+    inits, real_create, real_step = [], state_lib.create, loop_mod.train_step
+
+    def create(cfg, rng, tx, load_backbone=True):
+        inits.append(np.asarray(jax.random.key_data(rng)))
+        return real_create(cfg, rng, tx, load_backbone)
+
+    def step(state, batch, **kw):  # (traced once per attempt: the first one "collapses")
+        new, metrics, finite = real_step(state, batch, **kw)
+        if loop_mod.attempt_of(str(wd)) == 0:
+            metrics = {**metrics, "pred_mask_fraction": 0.0 * metrics["pred_mask_fraction"]}
+        return new, metrics, finite
+
+    monkeypatch.setattr(state_lib, "create", create)
+    monkeypatch.setattr(loop_mod, "train_step", step)
+    cfg = _cfg(tmp_path / "data", ["num_steps=4", "log_every=1", "checkpoint_every=4",
+                                   "collapse_window=2", "collapse_restarts=1"])
+    out = loop.train_all(cfg, str(tmp_path / "run"), progress=False)
+    err = capfd.readouterr().err
+    assert "predicted mask is empty at step 1" in err and (wd / "collapsed_0").is_dir()
+    assert out[1]["step"] == 4 and (wd / "checkpoints" / "4").is_dir()
+    assert len(inits) == 2 and not np.array_equal(inits[0], inits[1])

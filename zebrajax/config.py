@@ -142,6 +142,10 @@ def base() -> ml_collections.ConfigDict:
     c.optim.eps = 1e-8
     c.num_steps = 380_000
     c.seed = 0
+    # An empty predicted mask at a log step within collapse_window steps restarts the network
+    # from another initialisation (zebrajax.training.loop), at most collapse_restarts times.
+    c.collapse_window = 500
+    c.collapse_restarts = 3
     # ---- bookkeeping
     c.log_every = 50  # steps between log lines / TensorBoard points
     c.checkpoint_every = 1000

@@ -6,6 +6,13 @@ One network per object (``objects`` in the config), trained in turn, each in
 from the newest checkpoint; a finished object is skipped.  A NaN or inf loss stops the run with
 a message; the newest checkpoint (saved before it) is kept.
 
+A collapsed mask is restarted: when the predicted mask is empty at a log step within
+``collapse_window`` steps, the code loss has no pixel to learn from and the L1 mask loss's
+gradient has vanished (every logit far below 0; observed on LM-O's driller and glue at Adam
+2e-3); the attempt is moved to ``obj_XXXXXX/collapsed_{k}/`` and the network starts again from
+another initialisation, up to ``collapse_restarts`` times.  A run that never collapses is
+unchanged.
+
 Validation is injected: ``train_object(..., validator=V)`` calls ``V.due(step)`` after every
 step and ``V(step, variables, data_state)`` when due (the evaluation side builds validators,
 :mod:`zebrajax.evaluation.validation`; training never imports evaluation or inference).
@@ -39,6 +46,30 @@ from zebrajax.training.step import train_step
 
 class TrainingDiverged(RuntimeError):
     """The loss became NaN or inf."""
+
+
+class MaskCollapsed(RuntimeError):
+    """The predicted mask was empty at a log step within ``collapse_window`` steps."""
+
+
+COLLAPSED_PREFIX = "collapsed_"  # {obj workdir}/collapsed_{k}/: attempt k, set aside
+
+
+def attempt_of(workdir: str) -> int:
+    """How many collapsed attempts of this network were set aside (0 for a first attempt)."""
+    if not os.path.isdir(workdir):
+        return 0
+    return sum(1 for n in os.listdir(workdir) if n.startswith(COLLAPSED_PREFIX))
+
+
+def set_aside(workdir: str) -> str:
+    """Move a collapsed attempt's files (all but the encoding) to ``collapsed_{k}/``."""
+    dst = os.path.join(workdir, f"{COLLAPSED_PREFIX}{attempt_of(workdir)}")
+    os.makedirs(dst)
+    for name in os.listdir(workdir):
+        if name != checkpoint.ENCODING_FILE and not name.startswith(COLLAPSED_PREFIX):
+            os.replace(os.path.join(workdir, name), os.path.join(dst, name))
+    return dst
 
 
 def object_workdir(workdir: str, obj_id: int) -> str:
@@ -82,7 +113,7 @@ def keep_encoding(cfg, workdir: str, obj_id: int) -> None:
 
 
 def restore_or_init(cfg, mngr, obj_id: int, tx, sharding_, allow_config_change=(),
-                    where: str = ""):
+                    where: str = "", attempt: int = 0):
     """(state, data_state or None): the newest checkpoint of ``mngr``, else a fresh state (a
     resumed or finished run never compiles the initialisation).  A resumed run's saved config
     must agree with ``cfg`` (:func:`zebrajax.training.resume.check`)."""
@@ -100,6 +131,8 @@ def restore_or_init(cfg, mngr, obj_id: int, tx, sharding_, allow_config_change=(
             print(f"warning: moved the damaged checkpoint to {path}", file=sys.stderr)
         return state_lib.TrainState.from_items(variables, train), data_state
     rng = jax.random.fold_in(jax.random.key(cfg.seed), obj_id)
+    if attempt:  # a restart after a collapsed mask: another initialisation
+        rng = jax.random.fold_in(rng, attempt)
     state = jax.jit(partial(state_lib.create, cfg, tx=tx), out_shardings=sharding_)(rng)
     return state, None
 
@@ -127,7 +160,10 @@ def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool 
     if latest is not None and latest >= cfg.num_steps:  # finished (or a converted network)
         mngr.close()
         return {"step": int(latest), "status": "finished"}
-    state, data_state = restore_or_init(cfg, mngr, obj_id, tx, repl, allow_config_change, workdir)
+    attempt = attempt_of(workdir)
+    state, data_state = restore_or_init(cfg, mngr, obj_id, tx, repl, allow_config_change, workdir,
+                                        attempt)
+    guard = cfg.collapse_window if attempt < cfg.collapse_restarts else 0
     start = int(state.step)
     cfg_json = json.loads(cfg.to_json())
     it = pipeline.make_train_iterator(build_data(cfg, obj_id), num_workers=cfg.num_workers)
@@ -171,6 +207,11 @@ def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool 
                 last = {k: float(np.asarray(v)) for k, v in host.items() if np.ndim(v) == 0}
                 bar.set_postfix(loss=f"{last['loss']:.4f}", mask=f"{last['mask_loss']:.4f}",
                                 code=f"{last['code_loss']:.4f}")
+                if guard and done <= guard and last["pred_mask_fraction"] == 0.0:
+                    raise MaskCollapsed(
+                        f"obj {obj_id}: the predicted mask is empty at step {done} (attempt "
+                        f"{attempt}): the code loss has no pixel, and the L1 mask loss's "
+                        "gradient vanishes once every logit is far below 0")
             if is_val:
                 summary = validator(done, state.variables, it.get_state())
                 writer.write_validation(done, summary)
@@ -223,6 +264,15 @@ def train_all(cfg, workdir: str, make_validator=None, progress: bool = True,
     for obj_id in cfg.objects:
         wd = object_workdir(workdir, int(obj_id))
         validator = make_validator(cfg, wd, int(obj_id)) if make_validator else None
-        results[int(obj_id)] = train_object(cfg, wd, int(obj_id), validator, progress,
-                                            allow_config_change)
+        while True:
+            try:
+                results[int(obj_id)] = train_object(cfg, wd, int(obj_id), validator, progress,
+                                                    allow_config_change)
+                break
+            except MaskCollapsed as e:
+                dst = set_aside(wd)
+                print(f"warning: {e}; restarting from another initialisation (the attempt is "
+                      f"kept in {dst})", file=sys.stderr)
+                if make_validator is not None:
+                    validator = make_validator(cfg, wd, int(obj_id))
     return results
