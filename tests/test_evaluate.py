@@ -19,13 +19,15 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def test_real_lmo_geometry_with_ground_truth_codes(lmo_root, tmp_path):
-    """With ground-truth code maps in place of the network, every LM-O test instance with
-    visib_fract > 0.1 of the 10 real images passes ADD(-S) (real cameras, real meshes)."""
+    """With ground-truth code maps in place of the network, every BOP19 target of the 10 real
+    LM-O images (77; 79 instances have visib_fract > 0.1) passes ADD(-S) (real cameras, real
+    meshes)."""
     data = tmp_path / "lmo"
     shutil.copytree(lmo_root, data)
     cfg = config.load(str(ROOT / "experiments" / "lmo.py"), [f"dataset_root={data}"])
     res = report.run(cfg, str(tmp_path / "run"), codes_from_labels=True, progress=False)
-    assert res["mean"]["instances"] == 79
+    assert res["targets"] == "bop19" and res["mean"]["instances"] == 77
+    assert res["mean"]["bop19"]["targets"] == 77 and res["mean"]["bop19"]["ar_mssd"] > 0.99
     for obj, v in res["objects"].items():
         assert v["add_s_recall"] == 1.0, (obj, v)
         assert v["failed"] == 0
@@ -33,7 +35,7 @@ def test_real_lmo_geometry_with_ground_truth_codes(lmo_root, tmp_path):
     saved = json.loads((out / "results.json").read_text())
     assert saved["mean"]["add_s_recall"] == 1.0 and saved["symmetric_obj_ids"] == [10, 11]
     csv = (out / "zebrajax_lmo-test.csv").read_text().splitlines()
-    assert csv[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(csv) == 1 + 79
+    assert csv[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(csv) == 1 + 77
     assert list((out / "pictures").glob("*_pose.png"))
 
 
@@ -94,7 +96,7 @@ def test_network_path_end_to_end(tmp_path):
     assert (out / "results.json").is_file() and (out / "results.csv").is_file()
     assert (out / "pictures" / "per_bit_error.png").is_file()
     times = {}
-    for line in (out / "zebrajax_demo-test.csv").read_text().splitlines()[1:]:
+    for line in (out / f"zebrajax_{cfg.dataset}-test.csv").read_text().splitlines()[1:]:
         scene, im, *_, time = line.split(",")
         times.setdefault((scene, im), set()).add(time)
     assert all(len(v) == 1 for v in times.values())  # one time per image (the BOP toolkit's rule)

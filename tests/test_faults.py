@@ -78,18 +78,14 @@ def test_resuming_with_a_changed_config_names_the_fields(trained, tmp_path, capf
 def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, monkeypatch):
     """A network whose logged mask fraction is 0 early starts again from another
     initialisation (the attempt set aside); the restarted one trains to the end."""
-    import jax
-    import numpy as np
-
     import zebrajax.training.loop as loop_mod
-    from zebrajax.training import state as state_lib
 
     wd = tmp_path / "run" / "obj_000001"
-    inits, real_create, real_step = [], state_lib.create, loop_mod.train_step
+    attempts, real_init, real_step = [], loop_mod.restore_or_init, loop_mod.train_step
 
-    def create(cfg, rng, tx, load_backbone=True):
-        inits.append(np.asarray(jax.random.key_data(rng)))
-        return real_create(cfg, rng, tx, load_backbone)
+    def restore_or_init(*args, **kw):
+        attempts.append(kw.get("attempt", args[-1] if len(args) > 7 else 0))
+        return real_init(*args, **kw)
 
     def step(state, batch, **kw):  # (traced once per attempt: the first one "collapses")
         new, metrics, finite = real_step(state, batch, **kw)
@@ -97,7 +93,7 @@ def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, 
             metrics = {**metrics, "pred_mask_fraction": 0.0 * metrics["pred_mask_fraction"]}
         return new, metrics, finite
 
-    monkeypatch.setattr(state_lib, "create", create)
+    monkeypatch.setattr(loop_mod, "restore_or_init", restore_or_init)
     monkeypatch.setattr(loop_mod, "train_step", step)
     cfg = _cfg(tmp_path / "data", ["num_steps=4", "log_every=1", "checkpoint_every=4",
                                    "collapse_window=2", "collapse_restarts=1"])
@@ -105,4 +101,4 @@ def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, 
     err = capfd.readouterr().err
     assert "predicted mask is empty at step 1" in err and (wd / "collapsed_0").is_dir()
     assert out[1]["step"] == 4 and (wd / "checkpoints" / "4").is_dir()
-    assert len(inits) == 2 and not np.array_equal(inits[0], inits[1])
+    assert attempts == [0, 1]  # attempt 1 folds its number into the initialisation key

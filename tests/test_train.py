@@ -77,7 +77,8 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     bad = _cfg(tmp_path / "data", ["num_steps=8", "checkpoint_every=2", "log_every=2",
                                    "optim.learning_rate=1e38"])
     with pytest.raises(loop.TrainingDiverged, match="NaN/inf"):
-        train.train_and_evaluate(bad, str(tmp_path / "run"), progress=False)
+        train.train_and_evaluate(bad, str(tmp_path / "run"), progress=False,
+                                 allow_config_change=("optim.learning_rate",))
     wd = tmp_path / "run" / "obj_000001"
     steps = sorted(int(p.name) for p in (wd / "checkpoints").iterdir() if p.name.isdigit())
     assert steps == [2]
