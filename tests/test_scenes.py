@@ -144,5 +144,5 @@ def test_a_model_without_colours_is_reported(tmp_path):
 
     box = trimesh.creation.box(extents=(50, 50, 50))
     box.export(tmp_path / "obj_000001.ply")
-    msgs = synthesis.check_colours(str(tmp_path), [1])
+    msgs = synthesis.check_models(str(tmp_path), [1])
     assert len(msgs) == 1 and "obj_000001.ply" in msgs[0] and "flat colour" in msgs[0]

@@ -25,6 +25,7 @@ import trimesh
 
 from zebrajax.rendering import photo
 from zebrajax.rendering.renderer import Prop, pose_matrix
+from zebrajax.surface.symmetry import axis_rotation
 
 TABLE_HALF_SIZE = 1500.0  # mm: the table plane is 3 m x 3 m around the point looked at
 
@@ -133,14 +134,6 @@ def rot_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def axis_angle(axis, angle: float) -> np.ndarray:
-    """Rodrigues' rotation about ``axis`` by ``angle`` rad."""
-    k = np.asarray(axis, np.float64)
-    k = k / np.linalg.norm(k)
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
-
-
 def look_at(eye: np.ndarray, target: np.ndarray, roll: float = 0.0):
     """World -> OpenCV camera (R (3, 3), t (3,)) of a camera at ``eye`` looking at ``target``,
     world z up (image "up" is world +z where possible), rolled by ``roll`` rad."""
@@ -232,7 +225,7 @@ def sample_table_scene(rng, obj_ids: list[int], shapes: dict, cfg, natural=()) -
         shape = shapes[int(obj_id)]
         R_w = rot_z(rng.uniform(0, 2 * np.pi))
         if cfg.tilt > 0:
-            R_w = axis_angle([*rng.normal(size=2), 0.0],
+            R_w = axis_rotation([*rng.normal(size=2), 0.0],
                              np.radians(rng.uniform(0, cfg.tilt))) @ R_w
         xy = _place(rng, placed, 0.85 * shape.radius, area, center, 1.0)
         if xy is None:

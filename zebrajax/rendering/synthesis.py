@@ -181,14 +181,17 @@ def untextured_colour(obj_id: int) -> np.ndarray:
     return np.random.default_rng(obj_id).uniform(90, 200, 3).astype(np.uint8)
 
 
-def check_colours(models_dir: str, obj_ids: list[int]) -> list[str]:
-    """One message per model that has neither vertex colours nor a texture (it is rendered in
-    :func:`untextured_colour`, which no camera will see: train on such a model only if the real
-    object is uniformly coloured too)."""
+def check_models(models_dir: str, obj_ids: list[int], diameters: dict | None = None) -> list[str]:
+    """Each model read once: a ValueError for one in metres or unlike its ``diameters`` entry
+    (:func:`zebrajax.surface.meshes.check_size`); returns one message per model that has
+    neither vertex colours nor a texture (it is rendered in :func:`untextured_colour`, which no
+    camera will see: train on such a model only if the real object is uniformly coloured too)."""
     out = []
     for obj_id in obj_ids:
         path = bop.model_path(models_dir, obj_id)
-        if meshes.load_mesh(path).vertex_colors is None and _textured(path) is None:
+        mesh = meshes.load_mesh(path)
+        meshes.check_size(mesh, None if diameters is None else diameters[obj_id])
+        if mesh.vertex_colors is None and _textured(path) is None:
             rgb = untextured_colour(obj_id).tolist()
             out.append(f"{path}: no vertex colours or texture; rendered in the flat colour "
                        f"RGB {rgb} instead")
@@ -293,10 +296,10 @@ def synthesize(cfg: SynthConfig, out: str, images: int, split: str = "train_pbr"
             raise ValueError(f"{os.path.join(models_dir, 'models_info.json')}: no entry for obj {o}")
         if not os.path.isfile(bop.model_path(models_dir, o)):
             raise FileNotFoundError(f"expected model not found: {bop.model_path(models_dir, o)}")
-    for o in obj_ids:  # a model in metres, or not the one models_info.json describes
-        meshes.check_size(meshes.load_mesh(bop.model_path(models_dir, o)), info[o].diameter)
+    # a model in metres, or not the one models_info.json describes, is an error
+    messages = check_models(models_dir, obj_ids, {o: info[o].diameter for o in obj_ids})
     if progress:
-        for message in check_colours(models_dir, obj_ids):
+        for message in messages:
             print(f"synthesize: {message}", file=sys.stderr)
     _copy_models(models_dir, os.path.join(out, "models"), obj_ids)
     K = cfg.intrinsics()

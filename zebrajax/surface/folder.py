@@ -133,9 +133,10 @@ def encode_folder(
         if not force and _existing_matches(out, bits, seed, None if demo else models[obj_id]):
             rows.append({"obj_id": obj_id, "status": "skipped (exists)", "path": out})
             continue
-        if force and os.path.exists(out) and labels_using(out):
+        users = labels_using(out) if force and os.path.exists(out) else []
+        if users:
             raise ValueError(
-                f"{out}: --force refused: the labels in {', '.join(labels_using(out))} were "
+                f"{out}: --force refused: the labels in {', '.join(users)} were "
                 "rendered from it (and runs trained on them keep a copy); encode into another "
                 "--out, or delete those labels first")
         bar.set_postfix_str(f"obj {obj_id}")

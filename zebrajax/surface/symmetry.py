@@ -26,10 +26,10 @@ def _skew(a: np.ndarray) -> np.ndarray:
 
 
 def axis_rotation(axis, angle: float) -> np.ndarray:
+    """Rodrigues' rotation about ``axis`` (any length) by ``angle`` rad."""
     a = np.asarray(axis, np.float64)
-    a = a / np.linalg.norm(a)
-    return (np.cos(angle) * np.eye(3) + np.sin(angle) * _skew(a)
-            + (1 - np.cos(angle)) * np.outer(a, a))
+    kx = _skew(a / np.linalg.norm(a))
+    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
 
 
 def best_angle(R: np.ndarray, axis) -> float:
