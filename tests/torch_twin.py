@@ -101,9 +101,14 @@ def _upsample(cin: int, cout: int):
 
 
 class ASPP(nn.Module):
-    def __init__(self, num_classes: int, width: int = 64):
+    """``ASPP`` (ResNet: input 8 x width, skips of width channels) or, with ``cin`` and the skip
+    widths given, ``ASPP_Efficientnet_upsampled`` (input 448, skips 32 at 64^2 and 24 at 128^2)."""
+
+    def __init__(self, num_classes: int, width: int = 64, cin: int | None = None,
+                 skip_64: int | None = None, skip_128: int | None = None):
         super().__init__()
-        cin, f, skip = 8 * width, 4 * width, width
+        cin, f = cin or 8 * width, 4 * width
+        skip_64, skip_128 = skip_64 or width, skip_128 or width
         self.conv_1x1_1 = nn.Conv2d(cin, f, 1)
         self.bn_conv_1x1_1 = nn.BatchNorm2d(f)
         self.conv_3x3_1 = nn.Conv2d(cin, f, 3, 1, padding=6, dilation=6)
@@ -118,8 +123,8 @@ class ASPP(nn.Module):
         self.conv_1x1_3 = nn.Conv2d(5 * f, f, 1)
         self.bn_conv_1x1_3 = nn.BatchNorm2d(f)
         self.upsample_1 = _upsample(f, f)
-        self.upsample_2 = _upsample(f + skip, f)
-        self.conv_1x1_4 = nn.Conv2d(f + skip, num_classes, 1)
+        self.upsample_2 = _upsample(f + skip_64, f)
+        self.conv_1x1_4 = nn.Conv2d(f + skip_128, num_classes, 1)
 
     def forward(self, x, x_128, x_64):
         h, w = x.shape[2:]

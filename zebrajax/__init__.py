@@ -37,13 +37,15 @@ Layer 2, data (grain; no jax):
 
 Layer 3, the model:
   model/network     the Flax encoder-decoder (``NetConfig``, ``ZebraPoseNet``, input normalisation)
+  model/efficientnet the EfficientNet family (B4, Lite0): MBConv, stage table, classifier, encoder
   model/losses      the mask L1 + hierarchical BCE with the carried EMA histogram (``LossConfig``)
   model/checkpoint  a network's workdir: Orbax checkpoints (variables apart from optimizer state),
                     best/, encoding.npz
   model/interop     official tensor names and layouts <-> Flax
   model/official    official state dicts -> variables, checked key by key
-  model/backbone    PyTorch weight files, the ImageNet ResNet-34 backbone
-  model/weights     where backbone_weights comes from: a path, or torchvision's (downloaded)
+  model/backbone    PyTorch weight files, the ImageNet encoders (ResNet-34, EfficientNet)
+  model/weights     where backbone_weights comes from: a path, torchvision's (downloaded) or a
+                    package's (Lite0)
 
 Layer 4, training and inference, side by side (neither imports the other):
   training/state    ``TrainState`` (params, BN statistics, Adam state, step, EMA histogram)

@@ -103,8 +103,17 @@ def base() -> ml_collections.ConfigDict:
     # CPU backend, else "xla"; "cpu" = zebrajax.model.cpu_conv (XLA's forward, backward as
     # matrix products: XLA:CPU's own kernel gradients are 2-1000x slower); "xla" = XLA's own.
     c.net.conv_impl = "auto"
-    # ImageNet ResNet-34 weights for stem/layer1/layer2: "" = random init, "torchvision" = the
-    # official file (downloaded once, hash-checked; the paper configs), or a path to a file.
+    # Encoder: "resnet34" (the paper's), "efficientnet_b4" (the official BOP'22 network:
+    # torchvision's B4 features[0:4] + new stride-1 stages 4-7 + 1x1 to 448) or
+    # "efficientnet_lite0" (ImageNet weights from the zebrajax[lite0] extra; a CPU encoder).
+    c.net.encoder = "resnet34"
+    # EfficientNet stages 4-7, run at stride 1: "new" (the official: new weights, no dilation)
+    # or "imagenet" (dilated so backbone_weights' stages 4-7 fit and are loaded too).
+    c.net.tail = "new"
+    # ImageNet weights for the encoder's first stages (ResNet-34: stem/layer1/layer2;
+    # EfficientNet: stem + stages 1-3, + 4-7 with net.tail="imagenet"): "" = random init,
+    # "torchvision" = the official file (downloaded once, hash-checked; the paper configs),
+    # "package" = Lite0's file from the zebrajax[lite0] extra, or a path to a file.
     c.backbone_weights = ""
     c.dtype = "float32"  # compute dtype of the network ("bfloat16" on GPUs/TPUs)
     # ---- loss

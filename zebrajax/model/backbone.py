@@ -1,4 +1,13 @@
-"""PyTorch weight files, and the ImageNet ResNet-34 backbone (config ``backbone_weights``).
+"""PyTorch weight files, and the ImageNet encoders (config ``backbone_weights``).
+
+EfficientNet encoders (``net.encoder = "efficientnet_b4" | "efficientnet_lite0"``) take the stem and
+stages 1-3 (weights and BatchNorm statistics; the official code's ``features[0:4]``) from an
+ImageNet file in torchvision's layout (B4: ``efficientnet_b4_rwightman-7eb33cd5.pth``) or the
+lukemelas layout (Lite0: ``efficientnet-lite0-57934424.pth``), and with ``net.tail = "imagenet"``
+stages 4-7 too (:func:`effnet_arrays`); the 1x1 ``final_{n}``, the ASPP, the decoder and the head
+keep their initialisation.
+
+The ResNet-34 encoder:
 
 The official code builds a torchvision ``resnet34``, loads ``resnet34-333f7ec4.pth`` into it and
 keeps its first six children: ``conv1``, ``bn1``, ReLU, max-pool, ``layer1`` and ``layer2``.  :func:`load_backbone` does the same to a freshly initialised
@@ -32,7 +41,7 @@ import re
 
 import numpy as np
 
-from zebrajax.model import interop, weights
+from zebrajax.model import efficientnet, interop, weights
 
 TORCH_SUFFIXES = (".pth", ".pt", ".ckpt", ".tar", ".bin")
 WRAPPER_KEYS = ("model_state_dict", "state_dict", "model")  # dicts that hold the state dict
@@ -169,7 +178,10 @@ def torchvision_name(collection: str, path: tuple[str, ...]) -> str | None:
 
 
 def check_net(net_cfg) -> None:
-    """ImageNet ResNet-34 weights fit only the full-width stem, layer1 and layer2."""
+    """ImageNet ResNet-34 weights fit only the full-width stem, layer1 and layer2 (EfficientNet
+    encoders have fixed widths: any config fits)."""
+    if net_cfg.encoder != "resnet34":
+        return
     width, blocks = int(net_cfg.base_width), tuple(int(b) for b in net_cfg.blocks)
     if width != RESNET34_WIDTH:
         raise ValueError(f"backbone_weights needs net.base_width = {RESNET34_WIDTH} (the "
@@ -222,19 +234,68 @@ def replace(variables, arrays: dict):
             for c, t in variables.items()}
 
 
+def _effnet_layout(state_dict: dict, path: str) -> str:
+    if "features.0.0.weight" in state_dict:
+        return "torchvision"
+    if "_conv_stem.weight" in state_dict:
+        return "lukemelas"
+    raise ValueError(f"{path}: not ImageNet EfficientNet weights (neither torchvision's "
+                     "features.0.0.weight nor the lukemelas _conv_stem.weight)")
+
+
+def effnet_arrays(state_dict: dict, template, encoder: str, tail: str,
+                  path: str = "<state dict>") -> dict:
+    """{(collection, *path): array in the Flax layout} of the ImageNet part of an EfficientNet
+    encoder (``features_*``, and ``final_{i}_{b}`` when ``tail = "imagenet"``), from a torchvision-
+    or lukemelas-named ``state_dict``.  Raises ValueError naming ``path`` and every missing or
+    mis-shaped key."""
+    layout = _effnet_layout(state_dict, path)
+    layers = [s.layers for s in efficientnet.family(encoder).scaled_stages()]
+    out, errors = {}, []
+    for collection in ("params", "batch_stats"):
+        for var_path, value in interop.flatten(dict(template.get(collection, {}))):
+            top = var_path[0]
+            if not (top.startswith("features_")
+                    or (tail == "imagenet" and re.fullmatch(r"final_\d+_\d+", top))):
+                continue
+            key = interop.imagenet_effnet_name(var_path, layout, layers)
+            if key is None:
+                continue
+            if key not in state_dict:
+                errors.append(f"missing {key}")
+                continue
+            arr = interop.to_flax_layout(var_path, state_dict[key])
+            if arr.shape != tuple(value.shape):
+                errors.append(f"{key} has shape {tuple(np.shape(state_dict[key]))}, the network "
+                              f"needs {tuple(value.shape)} (Flax layout) for {'/'.join(var_path)}")
+                continue
+            out[(collection,) + var_path] = arr.astype(value.dtype)
+    if errors:
+        shown = errors[:10] + ([f"... {len(errors) - 10} more"] if len(errors) > 10 else [])
+        raise ValueError(f"{path}: not {encoder} ImageNet weights ({layout} layout): "
+                         + "; ".join(shown))
+    return out
+
+
 def load_backbone(variables, path: str | os.PathLike, net_cfg):
     """Initialised zebrajax variables with the stem, layer1 and layer2 (weights and BatchNorm
     statistics) taken from torchvision ResNet-34 ImageNet weights in ``path``.
 
     Args:
       variables: {"params", "batch_stats"} of :class:`zebrajax.model.network.ZebraPoseNet`.
-      path: a torchvision ``resnet34`` state dict (``.pth`` via PyTorch, ``.safetensors`` or
-        ``.npz``; see :func:`read_state_dict`), or ``"torchvision"``: the official file,
-        downloaded once and checked (:func:`zebrajax.model.weights.resolve`).
-      net_cfg: the network config (``net`` of the training config or a ``NetConfig``): needs
-        ``base_width = 64`` and ``blocks[:2] = (3, 4)``.
+      path: a torchvision ``resnet34`` / ``efficientnet_b4`` or lukemelas EfficientNet-Lite0
+        state dict (``.pth`` via PyTorch, ``.safetensors`` or ``.npz``; see
+        :func:`read_state_dict`), ``"torchvision"`` (the official file, downloaded once and
+        checked) or ``"package"`` (Lite0: the installed package's file); see
+        :func:`zebrajax.model.weights.resolve`.
+      net_cfg: the network config (``net`` of the training config or a ``NetConfig``): the
+        encoder and tail; ResNet-34 needs ``base_width = 64`` and ``blocks[:2] = (3, 4)``.
     """
     check_net(net_cfg)
-    path = weights.resolve(os.fspath(path))
+    encoder = net_cfg.encoder
+    path = weights.resolve(os.fspath(path), encoder=encoder)
     sd, _ = read_state_dict(path)
-    return replace(variables, backbone_arrays(sd, variables, os.fspath(path)))
+    if encoder == "resnet34":
+        return replace(variables, backbone_arrays(sd, variables, os.fspath(path)))
+    return replace(variables, effnet_arrays(sd, variables, encoder, net_cfg.tail,
+                                            os.fspath(path)))

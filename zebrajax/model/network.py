@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from zebrajax import config
-from zebrajax.model import cpu_conv
+from zebrajax.model import cpu_conv, efficientnet
 
 # PyTorch's default conv init: kaiming_uniform(a=sqrt(5)) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
 torch_default_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
@@ -60,6 +60,7 @@ def _torch_bias_init(fan_in: int):
 
 
 CONV_IMPLS = ("auto", "cpu", "xla")
+ENCODERS = ("resnet34",) + tuple(efficientnet.FAMILIES)
 
 
 def conv_classes(impl: str):
@@ -177,6 +178,11 @@ class NetConfig:
     decoder_width: int
     aspp_rates: tuple[int, int, int]
     conv_impl: str  # "auto", "cpu" or "xla": how convolutions are computed (same values)
+    # "resnet34" (the paper's), "efficientnet_b4" (the official BOP'22 network) or
+    # "efficientnet_lite0"; for EfficientNets ``blocks`` is unused and ``base_width`` sets only
+    # the ASPP (4x) and default decoder widths.
+    encoder: str
+    tail: str  # EfficientNet stages 4-7 at stride 1: "new" (the official) or "imagenet"
 
     def __post_init__(self):
         object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
@@ -185,6 +191,10 @@ class NetConfig:
             raise ValueError(f"net.blocks must list 4 stages, got {self.blocks}")
         if self.conv_impl not in CONV_IMPLS:
             raise ValueError(f"net.conv_impl must be one of {CONV_IMPLS}, got {self.conv_impl!r}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"net.encoder must be one of {ENCODERS}, got {self.encoder!r}")
+        if self.tail not in efficientnet.TAILS:
+            raise ValueError(f"net.tail must be one of {efficientnet.TAILS}, got {self.tail!r}")
         self.num_digits  # noqa: B018  (raises for an impossible bits / radix pair)
 
     @classmethod
@@ -225,9 +235,36 @@ class ZebraPoseNet(nn.Module):
         if impl == "auto":
             impl = "cpu" if jax.default_backend() == "cpu" else "xla"
         Conv, _ = conv_classes(impl)
+        if cfg.encoder == "resnet34":
+            x, x_64, x_128 = self._resnet(x, train, impl)
+        else:  # the modules are this network's own (names features_*, final_*)
+            x, x_64, x_128 = efficientnet.encoder(
+                x, efficientnet.family(cfg.encoder), train, tail=cfg.tail, conv_impl=impl,
+                dw_impl="taps" if impl == "cpu" else "xla", dtype=self.dtype)
+        x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, conv_impl=impl, name="aspp")(x, train)
+        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_1")(x, train)
+        x = jnp.concatenate([x, x_64], axis=-1)
+        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_2")(x, train)
+        x = jnp.concatenate([x, x_128], axis=-1)
+        cin = x.shape[-1]
+        head = lambda f, name: Conv(  # noqa: E731
+            f, (1, 1), kernel_init=torch_default_kernel_init, bias_init=_torch_bias_init(cin),
+            dtype=self.dtype, name=name)
+        n = cfg.num_digits
+        if cfg.radix == 2:
+            y = head(1 + n, "conv_1x1_4")(x).astype(jnp.float32)
+            return {"mask": y[..., 0], "codes": y[..., 1:]}
+        mask = head(1, "conv_1x1_4_mask")(x).astype(jnp.float32)[..., 0]
+        codes = head(n * cfg.radix, "conv_1x1_4_code")(x).astype(jnp.float32)
+        return {"mask": mask, "codes": codes.reshape(codes.shape[:-1] + (n, cfg.radix))}
+
+    def _resnet(self, x, train: bool, impl: str):
+        """The official ResNet-34 OS8 encoder -> (x at stride 8, x_64, x_128)."""
+        cfg, w = self.config, self.config.base_width
+        Conv, _ = conv_classes(impl)
         # resnet_layer_1: stem -> x_128 (stride 2)
         x = Conv(w, (7, 7), (2, 2), padding=[(3, 3), (3, 3)], use_bias=False,
-                    kernel_init=torch_default_kernel_init, dtype=self.dtype, name="stem_conv")(x)
+                 kernel_init=torch_default_kernel_init, dtype=self.dtype, name="stem_conv")(x)
         x_128 = nn.relu(_bn(train, "stem_bn", self.dtype)(x))
         # resnet_layer_2: maxpool 3x3/2 (pad 1) + layer1 -> x_64
         x = nn.max_pool(x_128, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
@@ -245,22 +282,7 @@ class ZebraPoseNet(nn.Module):
         for i in range(cfg.blocks[3]):
             x = BasicBlock(8 * w, dilation=4, downsample=i == 0, dtype=self.dtype,
                            conv_impl=impl, name=f"layer5_{i}")(x, train)
-        x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, conv_impl=impl, name="aspp")(x, train)
-        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_1")(x, train)
-        x = jnp.concatenate([x, x_64], axis=-1)
-        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_2")(x, train)
-        x = jnp.concatenate([x, x_128], axis=-1)
-        cin = x.shape[-1]
-        head = lambda f, name: Conv(  # noqa: E731
-            f, (1, 1), kernel_init=torch_default_kernel_init, bias_init=_torch_bias_init(cin),
-            dtype=self.dtype, name=name)
-        n = cfg.num_digits
-        if cfg.radix == 2:
-            y = head(1 + n, "conv_1x1_4")(x).astype(jnp.float32)
-            return {"mask": y[..., 0], "codes": y[..., 1:]}
-        mask = head(1, "conv_1x1_4_mask")(x).astype(jnp.float32)[..., 0]
-        codes = head(n * cfg.radix, "conv_1x1_4_code")(x).astype(jnp.float32)
-        return {"mask": mask, "codes": codes.reshape(codes.shape[:-1] + (n, cfg.radix))}
+        return x, x_64, x_128
 
 
 def make_net(cfg) -> ZebraPoseNet:

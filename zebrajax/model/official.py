@@ -22,6 +22,10 @@ _STEM = "net.resnet.resnet.0.weight"
 _STAGES = ("net.resnet.resnet.4.", "net.resnet.resnet.5.", "net.resnet.layer4.",
            "net.resnet.layer5.")  # layer1, layer2, layer4, layer5
 _ABLATION_BITS = 16  # the official radix ablations all code 16 bits (r^d = 65536)
+_EFFNET_STEM = "net.efficientnet.efficientnet.0.0.weight"  # the BOP'22 EfficientNet-B4 network
+# The official efficientnet_upsampled keeps all of torchvision's B4 ``features`` but runs only
+# features[0:4]; features[4:9] are in its state dict and never used: dropped on conversion.
+UNUSED = re.compile(r"net\.efficientnet\.efficientnet\.[4-8]\.")
 
 
 # --------------------------------------------------------------------------------------------
@@ -42,14 +46,22 @@ def infer_net_config(state_dict: dict, path: str = "<state dict>") -> network.Ne
     and radix from the head (``conv_1x1_4``: 1 + bits channels; the radix ablation's
     ``conv_1x1_4_code``: (16 / log2 r) * r channels).  Raises ValueError naming ``path``."""
     shapes = _canonical_shapes(state_dict)
+    if _EFFNET_STEM in shapes:
+        bits, radix = _head(shapes, path)
+        if shapes[_EFFNET_STEM] != (48, 3, 3, 3):
+            raise ValueError(f"{path}: {_EFFNET_STEM} has shape {shapes[_EFFNET_STEM]}; the "
+                             "official EfficientNet network is B4 (48, 3, 3, 3)")
+        return network.NetConfig(**{**config.base().net, "bits": int(bits), "radix": int(radix),
+                                    "encoder": "efficientnet_b4", "tail": "new"})
     if _STEM not in shapes:
         hint = ""
         if "conv1.weight" in state_dict:
             hint = " (it looks like a torchvision ResNet: use it as config backbone_weights)"
-        elif any("efficientnet" in k or "_blocks" in k for k in state_dict):
-            hint = " (the EfficientNet variant is not supported)"
-        raise ValueError(f"{path}: no {_STEM} (nor its alias net.resnet.resnet_layer_1.0.weight):"
-                         f" not a ResNet-34 ZebraPose BinaryCodeNet state dict{hint}")
+        elif "features.0.0.weight" in state_dict or "_conv_stem.weight" in state_dict:
+            hint = (" (it looks like an ImageNet EfficientNet: use it as config "
+                    "backbone_weights with net.encoder set)")
+        raise ValueError(f"{path}: no {_STEM} (nor its alias net.resnet.resnet_layer_1.0.weight)"
+                         f" nor {_EFFNET_STEM}: not a ZebraPose BinaryCodeNet state dict{hint}")
     width = shapes[_STEM][0]
     blocks = []
     for prefix in _STAGES:
@@ -58,6 +70,17 @@ def infer_net_config(state_dict: dict, path: str = "<state dict>") -> network.Ne
         if not ids:
             raise ValueError(f"{path}: no {prefix}* tensors: not a ZebraPose BinaryCodeNet")
         blocks.append(max(ids) + 1)
+    bits, radix = _head(shapes, path)
+    try:  # the official network's decoder width and ASPP rates are config.base()'s
+        return network.NetConfig(**{**config.base().net, "bits": int(bits), "radix": int(radix),
+                                    "base_width": int(width), "blocks": tuple(blocks)})
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+
+
+def _head(shapes: dict, path: str) -> tuple[int, int]:
+    """(bits, radix) from the head: ``conv_1x1_4`` (1 + bits channels) or the radix ablation's
+    ``conv_1x1_4_code`` ((16 / log2 r) * r channels)."""
     if _HEAD in shapes:
         bits, radix = shapes[_HEAD][0] - 1, 2
     elif _HEAD_CODE in shapes:
@@ -72,11 +95,7 @@ def infer_net_config(state_dict: dict, path: str = "<state dict>") -> network.Ne
     else:
         raise ValueError(f"{path}: no head {_HEAD} (or {_HEAD_CODE}): not a ZebraPose "
                          "BinaryCodeNet state dict")
-    try:  # the official network's decoder width and ASPP rates are config.base()'s
-        return network.NetConfig(**{**config.base().net, "bits": int(bits), "radix": int(radix),
-                                    "base_width": int(width), "blocks": tuple(blocks)})
-    except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
+    return bits, radix
 
 
 
@@ -102,13 +121,17 @@ def check_state_dict(state_dict: dict, expected: dict, path: str = "<state dict>
     (:func:`expected_shapes`) and return it keyed by canonical names, without the
     ``num_batches_tracked`` counters.
 
-    Aliases (``net.resnet.resnet_layer_{1,2,3}.*``, the same modules as ``net.resnet.resnet.*``)
-    are optional but, when present, must equal their canonical tensor.  Raises ValueError
-    naming ``path`` and the keys that are unknown, missing, mis-shaped or inconsistent."""
+    Aliases (``net.resnet.resnet_layer_{1,2,3}.*``, the same modules as ``net.resnet.resnet.*``;
+    ``net.efficientnet.eff_layer_{2,3,4}.*``) are optional but, when present, must equal their
+    canonical tensor; the EfficientNet network's never-run ``features[4:9]`` (:data:`UNUSED`)
+    are skipped.  Raises ValueError naming ``path`` and the keys that are unknown, missing,
+    mis-shaped or inconsistent."""
     bn_modules = {k[: -len(".running_mean")] for k in expected if k.endswith(".running_mean")}
     out, errors, unknown = {}, [], []
     for key, value in state_dict.items():
         canon = interop.canonical(key)
+        if UNUSED.match(canon):
+            continue
         if canon.endswith(".num_batches_tracked"):
             if canon[: -len(".num_batches_tracked")] not in bn_modules:
                 unknown.append(key)

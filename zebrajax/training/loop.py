@@ -170,7 +170,8 @@ def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool 
     if data_state is not None:
         it.set_state(data_state)
     step_fn = jax.jit(partial(train_step, net=network.make_net(cfg),
-                              loss_cfg=LossConfig.from_config(cfg), tx=tx, bgr=cfg.input_bgr),
+                              loss_cfg=LossConfig.from_config(cfg), tx=tx, bgr=cfg.input_bgr,
+                              seed=int(cfg.seed) + attempt),
                       donate_argnums=(0,), out_shardings=(repl, repl, repl))
     writer = logger.create(workdir)
     bar = tqdm(total=cfg.num_steps, initial=start, desc=f"train obj {obj_id}", unit="step",
@@ -248,6 +249,7 @@ def check_sections(cfg) -> None:
     state_lib.learning_rate(cfg)
     if cfg.backbone_weights:
         backbone.check_net(cfg.net)
+        weights.check_spec(cfg.backbone_weights, cfg.net.encoder)
 
 
 def train_all(cfg, workdir: str, make_validator=None, progress: bool = True,
@@ -257,7 +259,7 @@ def train_all(cfg, workdir: str, make_validator=None, progress: bool = True,
     validator (or None)."""
     check_sections(cfg)
     sharding.maybe_initialize_distributed(cfg.distributed)
-    weights.resolve(cfg.backbone_weights)  # a download happens now, not after the data work
+    weights.resolve(cfg.backbone_weights, encoder=cfg.net.encoder)  # a download happens now, not after the data work
     if jax.process_index() == 0:
         prepare.prepare(cfg, progress)
     results = {}

@@ -11,14 +11,18 @@ from zebrajax.training.state import TrainState
 
 
 def train_step(state: TrainState, batch: dict, *, net, loss_cfg: losses.LossConfig, tx,
-               bgr: bool):
+               bgr: bool, seed: int = 0):
     """One step (jit it with the static keywords bound).  Returns (new state, metrics, finite
-    flag: whether the loss and every gradient were finite)."""
+    flag: whether the loss and every gradient were finite).
+
+    The "dropout" random stream (stochastic depth of the EfficientNet encoders) is a function
+    of ``seed`` and the step alone, so a resumed run draws what an uninterrupted one draws."""
     x = normalize_images(batch["image"], bgr)
+    rng = jax.random.fold_in(jax.random.key(seed), state.step)
 
     def loss_fn(params):
         out, updates = net.apply({"params": params, "batch_stats": state.batch_stats}, x,
-                                 train=True, mutable=["batch_stats"])
+                                 train=True, mutable=["batch_stats"], rngs={"dropout": rng})
         loss, aux = losses.zebrapose_loss(out, batch, state.hist, state.step, loss_cfg)
         return loss, (aux, updates["batch_stats"])
 
