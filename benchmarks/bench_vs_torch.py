@@ -8,7 +8,14 @@
 
 Sizes: ``quickstart`` = experiments/quickstart.py (64 px, width 16, blocks 1-1-1-1, decoder 32,
 8 bits) at its batch 16; ``paper`` = experiments/ycbv.py (256 px, width 64, blocks 3-4-6-3,
-16 bits) at batch 4 (``--batch-quickstart`` / ``--batch-paper`` change them).
+16 bits) at batch 4 (``--batch-quickstart`` / ``--batch-paper`` change them); ``lite0`` =
+experiments/lmo_real.py (the CPU CAD-only recipe) with its encoder, EfficientNet-Lite0, at
+its batch (``--batch-lite0``; PyTorch twin ``tests/torch_twin.py: LiteZebraNet``).  ``--set
+key=value`` overrides config fields of every size (e.g. ``input_size=128``).
+
+``--layers`` also times the depthwise convolutions of the EfficientNet encoders: XLA's grouped
+convolution, zebrajax's tap sum (``efficientnet.DepthwiseConv(impl="taps")``, what
+``conv_impl = "cpu"`` uses) and PyTorch's (``groups = C``).
 
 Whole-network mode: the jitted zebrajax train step (``zebrajax.training.step.train_step``: network,
 loss, Adam) with XLA's convolutions and with ``cpu_conv`` swapped in, the PyTorch twin
@@ -104,8 +111,11 @@ def _torch_net_ops(req):
     import torch_twin
 
     w, bits, blocks, dw = req["width"], req["bits"], tuple(req["blocks"]), req["decoder_width"]
-    net = torch_twin.BinaryCodeNet(bits, w, blocks)
-    if dw != 4 * w:  # zebrajax's narrower decoder (net.decoder_width)
+    if req.get("encoder", "resnet34") == "efficientnet_lite0":
+        net = torch_twin.LiteZebraNet(bits, w, dw, req.get("tail", "new"))
+    else:
+        net = torch_twin.BinaryCodeNet(bits, w, blocks)
+    if req.get("encoder", "resnet34") == "resnet34" and dw != 4 * w:  # narrower decoder
         a = net.net.aspp
         a.upsample_1 = torch_twin._upsample(4 * w, dw)
         a.upsample_2 = torch_twin._upsample(dw + w, dw)
@@ -152,7 +162,14 @@ def _torch_layer_ops(req):
     g = torch.from_numpy(rng.standard_normal(req["y_nchw"], np.float32))
     w = torch.from_numpy(rng.standard_normal(req["w_torch"], np.float32))
     kk = req["w_torch"][2]
-    if kind == "conv":
+    groups = req["w_torch"][0] if kind == "dw" else 1
+    if kind == "dw" or (kind == "conv" and any(lo != hi for lo, hi in pad)):
+        # explicit (maybe asymmetric: TF "SAME") pads, then the convolution, as the twin does
+        pads = [req["pad"][1][0], req["pad"][1][1], req["pad"][0][0], req["pad"][0][1]]
+        x = F.pad(x, pads)
+        padding, out_pad, transposed = [0, 0], [0, 0], False
+        fwd = lambda: F.conv2d(x, w, None, stride, 0, dil, groups)  # noqa: E731
+    elif kind == "conv":
         assert all(lo == hi for lo, hi in pad), pad
         padding, out_pad, transposed = [lo for lo, _ in pad], [0, 0], False
         fwd = lambda: F.conv2d(x, w, None, stride, padding, dil)  # noqa: E731
@@ -166,7 +183,7 @@ def _torch_layer_ops(req):
 
     def grad(mask):
         return lambda: torch.ops.aten.convolution_backward(
-            g, x, w, None, list(stride), padding, list(dil), transposed, out_pad, 1, mask)
+            g, x, w, None, list(stride), padding, list(dil), transposed, out_pad, groups, mask)
 
     def no_grad(f):
         def run():
@@ -226,12 +243,14 @@ from jax import lax  # noqa: E402
 sys.path.insert(0, str(ROOT))
 
 from zebrajax import config  # noqa: E402
-from zebrajax.model import cpu_conv, network  # noqa: E402
+from zebrajax.model import cpu_conv, efficientnet, network  # noqa: E402
 from zebrajax.model.losses import LossConfig  # noqa: E402
 from zebrajax.training import state as train_state  # noqa: E402
 from zebrajax.training.step import train_step  # noqa: E402
 
-SIZES = {"quickstart": "quickstart", "paper": "ycbv"}
+SIZES = {"quickstart": "quickstart", "paper": "ycbv", "lite0": "lmo_real"}
+SIZE_OVERRIDES = {"lite0": ["net.encoder=efficientnet_lite0"]}
+EXTRA_OVERRIDES: list[str] = []  # --set
 NHWC = ("NHWC", "HWIO", "NHWC")
 
 
@@ -255,7 +274,8 @@ def interleave(fns: dict, reps: int, warmup: int = 1) -> dict:
 
 
 def load_cfg(size: str, impl: str = "auto"):
-    return config.load(str(ROOT / "experiments" / f"{SIZES[size]}.py"), [f"net.conv_impl={impl}"])
+    return config.load(str(ROOT / "experiments" / f"{SIZES[size]}.py"),
+                       SIZE_OVERRIDES.get(size, []) + EXTRA_OVERRIDES + [f"net.conv_impl={impl}"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -300,7 +320,8 @@ def torch_runners(worker, cfg, B, channels_last=False):
     info = worker.call(cmd="net", width=int(cfg.net.base_width), bits=int(cfg.net.bits),
                        blocks=[int(b) for b in cfg.net.blocks],
                        decoder_width=int(cfg.net.decoder_width) or 4 * int(cfg.net.base_width),
-                       input_size=int(cfg.input_size), batch=B, channels_last=channels_last)
+                       input_size=int(cfg.input_size), batch=B, channels_last=channels_last,
+                       encoder=cfg.net.encoder, tail=cfg.net.tail)
     return worker.runner("step"), worker.runner("fwd"), info
 
 
@@ -312,7 +333,8 @@ def bench_network(size, B, steps, worker, channels_last):
     do_torch = worker is not None
     cfg = load_cfg(size)
     batch = random_batch(cfg, B)
-    print(f"\n### {size}: input {cfg.input_size}, width {cfg.net.base_width}, blocks "
+    print(f"\n### {size}: {cfg.net.encoder} (tail {cfg.net.tail}), input {cfg.input_size}, "
+          f"width {cfg.net.base_width}, blocks "
           f"{tuple(cfg.net.blocks)}, decoder {cfg.net.decoder_width or 4 * cfg.net.base_width}, "
           f"{cfg.net.bits} bits, batch {B}, {steps} timed steps (median, interleaved)\n", flush=True)
     steps_fns, fwd_fns, compile_s = {}, {}, {}
@@ -358,7 +380,14 @@ def conv_shapes(cfg):
 
     def icpt(next_fun, args, kwargs, context):
         m = context.module
-        if context.method_name == "__call__" and isinstance(m, (nn.Conv, nn.ConvTranspose)):
+        if context.method_name == "__call__" and isinstance(m, efficientnet.DepthwiseConv):
+            x = args[0]
+            k = (m.kernel, m.kernel)
+            pad = tuple(tuple(int(a) for a in p) for p in m.padding)
+            key = ("dw", tuple(x.shape[1:]), int(m.features), k, (m.stride,) * 2,
+                   (m.dilation,) * 2, pad)
+            seen[key] = seen.get(key, 0) + 1
+        elif context.method_name == "__call__" and isinstance(m, (nn.Conv, nn.ConvTranspose)):
             x = args[0]
             k = tuple(m.kernel_size)
             nd = len(k)
@@ -379,8 +408,19 @@ def conv_shapes(cfg):
     return [k + (n,) for k, n in seen.items()]
 
 
+def _dw_fn(stride, dil, pad, impl):
+    """The depthwise convolution as zebrajax computes it (kernel (k, k, 1, C))."""
+    def f(x, k):
+        mod = efficientnet.DepthwiseConv(x.shape[-1], k.shape[0], stride[0], dil[0], pad,
+                                         impl="xla" if impl == "xla" else "taps")
+        return mod.apply({"params": {"kernel": k}}, x)
+    return f
+
+
 def _jax_layer_fns(kind, x, k, stride, dil, pad, g, impl):
-    if kind == "conv":
+    if kind == "dw":
+        f = _dw_fn(stride, dil, pad, impl)
+    elif kind == "conv":
         conv = lax.conv_general_dilated if impl == "xla" else cpu_conv.conv_general_dilated
         f = lambda x, k: conv(x, k, stride, pad, rhs_dilation=dil,  # noqa: E731
                               dimension_numbers=NHWC)
@@ -413,7 +453,9 @@ def bench_layers(size, B, reps, worker, torch_threads):
     rows = []
     for kind, (H, W, cin), cout, k, stride, dil, pad, n in shapes:
         x = rng.standard_normal((B, H, W, cin), np.float32)
-        if kind == "conv":
+        if kind == "dw":
+            kshape = k + (1, cout)
+        elif kind == "conv":
             kshape = k + (cin, cout)
         else:
             kshape = k + (cout, cin)
@@ -421,8 +463,10 @@ def bench_layers(size, B, reps, worker, torch_threads):
         f0 = _jax_layer_fns(kind, jnp.asarray(x), jnp.asarray(kern), stride, dil, pad, None,
                             "xla")
         y = jax.eval_shape(
-            (lambda x, k: lax.conv_general_dilated(x, k, stride, pad, rhs_dilation=dil,
-                                                   dimension_numbers=NHWC)) if kind == "conv"
+            _dw_fn(stride, dil, pad, "xla") if kind == "dw"
+            else (lambda x, k: lax.conv_general_dilated(x, k, stride, pad, rhs_dilation=dil,
+                                                        dimension_numbers=NHWC))
+            if kind == "conv"
             else (lambda x, k: lax.conv_transpose(x, k, stride, pad, rhs_dilation=dil,
                                                   transpose_kernel=True)),
             jnp.asarray(x), jnp.asarray(kern))
@@ -441,7 +485,9 @@ def bench_layers(size, B, reps, worker, torch_threads):
             for c in ("fwd", "dx", "dw"):
                 fns[("torch", c)] = worker.runner(c)
         t = interleave(fns, reps)
-        if kind == "conv":
+        if kind == "dw":
+            macs = np.prod(y.shape) * np.prod(kshape[:2])
+        elif kind == "conv":
             macs = np.prod(y.shape) * np.prod(kshape[:2]) * cin
         else:
             macs = np.prod(x.shape) * np.prod(kshape[:2]) * cout
@@ -485,12 +531,16 @@ def main():
                    help="--layers repetitions (default 5 quickstart, 2 paper)")
     p.add_argument("--batch-quickstart", type=int, default=16)
     p.add_argument("--batch-paper", type=int, default=4)
+    p.add_argument("--batch-lite0", type=int, default=16)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override for every size (repeatable)")
     p.add_argument("--torch-threads", type=int, default=2)
     p.add_argument("--channels-last", action="store_true", help="PyTorch in channels_last")
     p.add_argument("--no-torch", action="store_true")
     p.add_argument("--omp-wait-policy", default="PASSIVE",
                    help="OMP_WAIT_POLICY of the PyTorch process ('' = libgomp's default)")
     args = p.parse_args()
+    EXTRA_OVERRIDES.extend(args.set)
     worker = None
     if args.no_torch:
         print("--no-torch: skipping the PyTorch columns")
@@ -504,12 +554,13 @@ def main():
           f"{args.torch_threads} threads, OMP_WAIT_POLICY={args.omp_wait_policy!r}; load "
           f"average {os.getloadavg()[0]:.1f}")
     for size in args.sizes.split(","):
-        B = args.batch_quickstart if size == "quickstart" else args.batch_paper
+        B = {"quickstart": args.batch_quickstart, "lite0": args.batch_lite0}.get(
+            size, args.batch_paper)
         if args.layers:
-            reps = args.reps or (5 if size == "quickstart" else 2)
+            reps = args.reps or (2 if size == "paper" else 5)
             bench_layers(size, B, reps, worker, args.torch_threads)
         else:
-            steps = args.steps or (10 if size == "quickstart" else 2)
+            steps = args.steps or (2 if size == "paper" else 10)
             bench_network(size, B, steps, worker, args.channels_last)
     if worker is not None:
         worker.close()

@@ -87,11 +87,12 @@ def test_depthwise_taps_equal_xla(k, s, d, pad):
     mods = {impl: efficientnet.DepthwiseConv(6, k, s, d, pads, impl=impl)
             for impl in ("xla", "taps")}
     params = mods["xla"].init(jax.random.key(1), x)
-    ys = {i: m.apply(params, x) for i, m in mods.items()}
+    ys = {i: jax.jit(m.apply)(params, x) for i, m in mods.items()}
     assert ys["xla"].shape == ys["taps"].shape
     np.testing.assert_allclose(ys["taps"], ys["xla"], rtol=1e-5, atol=1e-5)
     cot = jax.random.normal(jax.random.key(2), ys["xla"].shape)
-    grads = {i: jax.grad(lambda p, x: jnp.sum(m.apply(p, x) * cot), argnums=(0, 1))(params, x)
+    grads = {i: jax.jit(jax.grad(lambda p, x, m=m: jnp.sum(m.apply(p, x) * cot),
+                                 argnums=(0, 1)))(params, x)
              for i, m in mods.items()}
     for a, b in zip(jax.tree.leaves(grads["taps"]), jax.tree.leaves(grads["xla"])):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
@@ -269,7 +270,9 @@ def test_lite0_encoder_starts_from_the_package_weights(lite0_file, tail):
     cfg = model.NetConfig.from_defaults(encoder="efficientnet_lite0", tail=tail, base_width=8,
                                         bits=8, decoder_width=16)
     net = model.ZebraPoseNet(cfg)
-    before = model.init_variables(net, jax.random.key(0), 64)
+    rng = np.random.default_rng(0)  # (stand-in initial values: XLA:CPU compiles init slowly)
+    before = jax.tree.map(lambda a: rng.standard_normal(a.shape).astype(a.dtype),
+                          model.abstract_variables(net, 64))
     after = backbone.load_backbone(before, "package", cfg)
     sd, _ = backbone.read_state_dict(lite0_file)
     b = after["params"]

@@ -191,3 +191,83 @@ def randomize(module: nn.Module, seed: int = 0) -> nn.Module:
 
 def numpy_state_dict(module: nn.Module) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().numpy() for k, v in module.state_dict().items()}
+
+
+# --------------------------------------------------------------------------------------------
+# The EfficientNet-Lite0 ZebraPose network (zebrajax net.encoder = "efficientnet_lite0"), for
+# speed comparisons: the same layers, TF "SAME" padding by F.pad, ReLU6, no squeeze-excite.
+# --------------------------------------------------------------------------------------------
+
+LITE0_STAGES = ((1, 3, 1, 32, 16, 1), (6, 3, 2, 16, 24, 2), (6, 5, 2, 24, 40, 2),
+                (6, 3, 2, 40, 80, 3), (6, 5, 1, 80, 112, 3), (6, 5, 2, 112, 192, 4),
+                (6, 3, 1, 192, 320, 1))  # expand, kernel, stride, in, out, layers
+
+
+class SameConv(nn.Conv2d):
+    """Conv2d with TF "SAME" padding (the extra row / column below and right)."""
+
+    def forward(self, x):
+        h, w = x.shape[2:]
+        pads = []
+        for n, k, s, d in ((w, self.kernel_size[1], self.stride[1], self.dilation[1]),
+                           (h, self.kernel_size[0], self.stride[0], self.dilation[0])):
+            out = -(-n // s)
+            total = max((out - 1) * s + (k - 1) * d + 1 - n, 0)
+            pads += [total // 2, total - total // 2]
+        return F.conv2d(F.pad(x, pads), self.weight, self.bias, self.stride, 0, self.dilation,
+                        self.groups)
+
+
+class LiteBlock(nn.Module):
+    def __init__(self, cin, cout, expand, k, stride, dilation, eps=1e-3, momentum=0.01):
+        super().__init__()
+        mid = cin * expand
+        bn = lambda c: nn.BatchNorm2d(c, eps=eps, momentum=momentum)  # noqa: E731
+        self.expand = None
+        if expand != 1:
+            self.expand = nn.Sequential(SameConv(cin, mid, 1, bias=False), bn(mid), nn.ReLU6())
+        self.dw = nn.Sequential(SameConv(mid, mid, k, stride, dilation=dilation, groups=mid,
+                                         bias=False), bn(mid), nn.ReLU6())
+        self.project = nn.Sequential(SameConv(mid, cout, 1, bias=False), bn(cout))
+        self.residual = stride == 1 and cin == cout
+
+    def forward(self, x):
+        y = x if self.expand is None else self.expand(x)
+        y = self.project(self.dw(y))
+        return y + x if self.residual else y  # (stochastic depth: a no-op for timing)
+
+
+class LiteZebraNet(nn.Module):
+    """Lite0 stem + stages 1-3 at their strides, stages 4-7 at stride 1 (dilated for
+    tail="imagenet"), 1x1 conv-BN-ReLU6, the ZebraPose ASPP and decoder (``aspp`` = 4 x width)."""
+
+    def __init__(self, bits: int, width: int, decoder_width: int, tail: str = "new"):
+        super().__init__()
+        self.stem = nn.Sequential(SameConv(3, 32, 3, 2, bias=False),
+                                  nn.BatchNorm2d(32, eps=1e-3, momentum=0.01), nn.ReLU6())
+        stages, d = [], 1
+        for si, (e, k, s, cin, cout, n) in enumerate(LITE0_STAGES):
+            if si >= 3:
+                d = d * s if tail == "imagenet" else 1
+                s = 1
+            stages.append(nn.Sequential(*[LiteBlock(cin if b == 0 else cout, cout, e, k,
+                                                    s if b == 0 else 1, d) for b in range(n)]))
+        self.stages = nn.ModuleList(stages)
+        self.final = nn.Sequential(SameConv(320, 320, 1, bias=False),
+                                   nn.BatchNorm2d(320, eps=1e-3, momentum=0.01), nn.ReLU6())
+        aspp = ASPP(1 + bits, width, cin=320, skip_64=24, skip_128=16)
+        f = 4 * width
+        aspp.upsample_1 = _upsample(f, decoder_width)
+        aspp.upsample_2 = _upsample(decoder_width + 24, decoder_width)
+        aspp.conv_1x1_4 = nn.Conv2d(decoder_width + 16, 1 + bits, 1)
+        self.aspp = aspp
+
+    def forward(self, x):
+        x = self.stem(x)
+        skips = []
+        for i, stage in enumerate(self.stages):
+            x = stage(x)
+            if i < 2:
+                skips.append(x)
+        y = self.aspp(self.final(x), skips[0], skips[1])
+        return y[:, :1], y[:, 1:]

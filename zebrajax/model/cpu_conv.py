@@ -390,3 +390,69 @@ class ConvTranspose(nn.ConvTranspose):
         if bias is not None:
             y = y + bias.reshape((1,) * (y.ndim - 1) + (-1,))
         return y
+
+
+# --------------------------------------------------------------------------------------------
+# Depthwise convolutions (the EfficientNet encoders).
+# --------------------------------------------------------------------------------------------
+
+
+def _dw_taps(x, w, k: int, s: int, d: int, padding):
+    """sum over the k*k taps of a strided slice of the padded input times the tap's weights."""
+    (ph, qh), (pw, qw) = padding
+    xp = lax.pad(x, jnp.zeros((), x.dtype), ((0, 0, 0), (ph, qh, 0), (pw, qw, 0), (0, 0, 0)))
+    n, hp, wp, c = xp.shape
+    ho, wo = (hp - d * (k - 1) - 1) // s + 1, (wp - d * (k - 1) - 1) // s + 1
+    out = None
+    for i in range(k):
+        for j in range(k):
+            tap = lax.slice(xp, (0, i * d, j * d, 0),
+                            (n, i * d + (ho - 1) * s + 1, j * d + (wo - 1) * s + 1, c),
+                            (1, s, s, 1)) * w[i, j, 0]
+            out = tap if out is None else out + tap
+    return out
+
+
+def _dw_kernel_grad(x, dy, k: int, s: int, d: int, padding):
+    """dK[i, j, 0, c] = sum over samples and pixels of tap (i, j) x dy, one sample at a time:
+    each sample's input and cotangent stay in cache for all k*k taps (3-4x faster than the
+    whole-batch reductions autodiff emits, on the large maps)."""
+    (ph, qh), (pw, qw) = padding
+    xp = lax.pad(x, jnp.zeros((), x.dtype), ((0, 0, 0), (ph, qh, 0), (pw, qw, 0), (0, 0, 0)))
+    n, _, _, c = xp.shape
+    ho, wo = dy.shape[1:3]
+
+    def body(b, acc):
+        xb, db = xp[b], dy[b]
+        taps = [jnp.sum(lax.slice(xb, (i * d, j * d, 0),
+                                  (i * d + (ho - 1) * s + 1, j * d + (wo - 1) * s + 1, c),
+                                  (s, s, 1)) * db, axis=(0, 1))
+                for i in range(k) for j in range(k)]
+        return acc + jnp.stack(taps)
+
+    acc = lax.fori_loop(0, n, body, jnp.zeros((k * k, c), dy.dtype))
+    return acc.reshape(k, k, 1, c)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4, 5))
+def depthwise_conv(x, w, k: int, stride: int, dilation: int, padding):
+    """A depthwise convolution, NHWC input, kernel (k, k, 1, C), explicit ((lo, hi), (lo, hi))
+    padding: the same values as ``lax.conv_general_dilated(..., feature_group_count=C)``
+    computed as a sum of k*k shifted products (XLA:CPU runs grouped convolutions, and their
+    gradients, 10-50x slower than PyTorch); input gradient by autodiff of that sum, kernel
+    gradient by :func:`_dw_kernel_grad`."""
+    return _dw_taps(x, w, k, stride, dilation, padding)
+
+
+def _depthwise_fwd(x, w, k, stride, dilation, padding):
+    return _dw_taps(x, w, k, stride, dilation, padding), (x, w)
+
+
+def _depthwise_bwd(k, stride, dilation, padding, res, dy):
+    x, w = res
+    dx = jax.vjp(lambda x: _dw_taps(x, w, k, stride, dilation, padding), x)[1](dy)[0]
+    dw = _dw_kernel_grad(x, dy, k, stride, dilation, padding).astype(w.dtype)
+    return dx, dw
+
+
+depthwise_conv.defvjp(_depthwise_fwd, _depthwise_bwd)

@@ -163,10 +163,12 @@ class DepthwiseConv(nn.Module):
     """A depthwise k x k convolution, kernel (k, k, 1, C) (the layout of ``nn.Conv`` with
     ``feature_group_count = C``; the same parameters).
 
-    ``impl = "xla"``: ``lax.conv_general_dilated`` with C groups.  ``impl = "taps"``: the sum over
-    the k*k kernel taps of a strided slice of the padded input times that tap's C weights; the
-    same sum in another order, and autodiff of slices and products instead of XLA:CPU's grouped
-    convolution gradients (see ``benchmarks/bench_vs_torch.py``)."""
+    ``impl = "xla"``: ``lax.conv_general_dilated`` with C groups.  ``impl = "taps"``
+    (:func:`zebrajax.model.cpu_conv.depthwise_conv`, what ``net.conv_impl = "cpu"`` uses): the sum
+    over the k*k kernel taps of a strided slice of the padded input times that tap's C weights,
+    with a per-sample kernel gradient; the same values in another order, 3-50x faster than
+    XLA:CPU's grouped convolutions and their gradients (``benchmarks/bench_vs_torch.py
+    --layers``)."""
 
     features: int
     kernel: int
@@ -187,20 +189,8 @@ class DepthwiseConv(nn.Module):
             return jax.lax.conv_general_dilated(
                 x, w, (s, s), tuple(self.padding), rhs_dilation=(d, d),
                 dimension_numbers=("NHWC", "HWIO", "NHWC"), feature_group_count=self.features)
-        (ph, qh), (pw, qw) = self.padding
-        xp = jnp.pad(x, ((0, 0), (ph, qh), (pw, qw), (0, 0)))
-        n, hp, wp, _ = xp.shape
-        ho = (hp - d * (k - 1) - 1) // s + 1
-        wo = (wp - d * (k - 1) - 1) // s + 1
-        out = None
-        for i in range(k):
-            for j in range(k):
-                tap = jax.lax.slice(xp, (0, i * d, j * d, 0),
-                                    (n, i * d + (ho - 1) * s + 1, j * d + (wo - 1) * s + 1,
-                                     self.features), (1, s, s, 1))
-                term = tap * w[i, j, 0]
-                out = term if out is None else out + term
-        return out
+        padding = tuple(tuple(int(v) for v in p) for p in self.padding)
+        return cpu_conv.depthwise_conv(x, w, k, s, d, padding)
 
 
 @dataclasses.dataclass(frozen=True)
