@@ -301,3 +301,90 @@ def test_wrong_imagenet_file_names_the_file(tmp_path):
     np.savez(g, **{"features.0.0.weight": np.zeros((32, 3, 3, 3), np.float32)})
     with pytest.raises(ValueError, match="b4_wrong.npz: not efficientnet_b4 ImageNet weights"):
         backbone.load_backbone(v, str(g), cfg)
+
+
+# --------------------------------------------------------------------------------------------
+# The BOP'22 configs.
+# --------------------------------------------------------------------------------------------
+
+EXP = pathlib.Path(__file__).resolve().parents[1] / "experiments"
+
+
+@pytest.mark.parametrize("dataset,splits,batch", [
+    ("lmo", ("train_pbr",), (16,)), ("ycbv", ("train_real", "train_pbr"), (4, 12)),
+    ("tless", ("train_primesense", "train_pbr"), (4, 12)),
+    ("tudl", ("train_real", "train_pbr"), (4, 12)), ("icbin", ("train_pbr",), (16,)),
+    ("itodd", ("train_pbr",), (16,)), ("hb", ("train_pbr",), (16,))])
+def test_bop22_configs_hold_the_official_settings(dataset, splits, batch):
+    from zebrajax import config
+
+    c = config.load(str(EXP / "bop22_effnet.py"), arg=dataset)
+    assert c.net.encoder == "efficientnet_b4" and c.net.tail == "new"
+    assert tuple(c.train_splits) == splits and tuple(c.split_batch) == batch
+    assert c.num_steps == 600_000 and c.crop_method == "crop_square_resize" and c.padding == 1.5
+    assert c.augment_color and c.zoom_in and c.backbone_weights == "torchvision"
+    assert c.optim.learning_rate == 2e-4 and c.optim.schedule == "constant"
+    assert c.input_size == 256 and c.net.bits == 16 and c.loss.hist_weighting
+
+
+def test_bop22_b4_network_takes_one_training_step():
+    """The full B4 network of the BOP'22 config, one step (64x64 crops to keep the CPU time
+    small; the 256 shapes are the official listing's, above), stochastic depth on."""
+    from functools import partial
+
+    from zebrajax import config
+    from zebrajax.model import losses
+    from zebrajax.training import state as train_state
+    from zebrajax.training import step as step_lib
+
+    cfg = config.load(str(EXP / "bop22_effnet.py"), ["input_size=64", "backbone_weights=",
+                                                      "net.conv_impl=xla"],
+                      arg="lmo")
+    tx = train_state.make_optimizer(cfg)
+    # Stand-in initial values (XLA:CPU takes a minute to compile the initialisers of 700 tensors)
+    rng = np.random.default_rng(0)
+    abstract = train_state.abstract(cfg, tx)
+    state = abstract.replace(
+        step=jnp.zeros((), jnp.int32), hist=jnp.zeros(abstract.hist.shape, jnp.float32),
+        params=jax.tree.map(lambda a: jnp.asarray(0.05 * rng.standard_normal(a.shape), a.dtype),
+                            abstract.params),
+        batch_stats=jax.tree_util.tree_map_with_path(
+            lambda p, a: jnp.full(a.shape, 1.0 if p[-1].key == "var" else 0.0, a.dtype),
+            abstract.batch_stats),
+        opt_state=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), abstract.opt_state))
+    batch = {"image": rng.integers(0, 255, (2, 64, 64, 3), np.uint8),
+             "mask": (rng.random((2, 32, 32)) < 0.4).astype(np.float32),
+             "full_mask": (rng.random((2, 32, 32)) < 0.5).astype(np.float32),
+             "codes": rng.integers(-1, 2**16, (2, 32, 32)).astype(np.int32)}
+    step = jax.jit(partial(step_lib.train_step, net=model.make_net(cfg),
+                           loss_cfg=losses.LossConfig.from_config(cfg), tx=tx, bgr=False))
+    before = np.asarray(state.params["final_3_1"]["project_conv"]["kernel"]).copy()
+    new, metrics, finite = step(state, batch)
+    assert bool(finite) and np.isfinite(float(metrics["loss"]))
+    assert not np.array_equal(before, np.asarray(new.params["final_3_1"]["project_conv"]["kernel"]))
+
+
+def test_stochastic_depth_drops_whole_samples_by_the_dropout_stream():
+    """A residual MBConv in training: each sample's branch is kept (scaled by 1 / (1 - p)) or
+    dropped whole; the draw is a function of the "dropout" key; eval mode never drops."""
+    fam = efficientnet.family("efficientnet_lite0")
+    spec = efficientnet.BlockSpec(8, 8, 6, 3, 1, 1, drop_rate=0.5)
+    block = efficientnet.MBConv(spec, fam, 1e-3, 0.01)
+    x = jax.random.normal(jax.random.key(0), (64, 6, 6, 8))
+    v = block.init(jax.random.key(1), x, train=False)
+    run = lambda key: block.apply(v, x, train=True, rngs={"dropout": key},  # noqa: E731
+                                  mutable=["batch_stats"])[0]
+    a, b, c = run(jax.random.key(5)), run(jax.random.key(5)), run(jax.random.key(6))
+    np.testing.assert_array_equal(a, b)
+    dropped = np.all(np.asarray(a) == np.asarray(x), axis=(1, 2, 3))  # branch dropped: y = x
+    assert 10 < dropped.sum() < 54  # ~ half of 64 samples
+    assert not np.array_equal(a, c)
+    # kept samples: the branch of the same block without stochastic depth, times 1 / (1 - p)
+    plain = efficientnet.MBConv(efficientnet.BlockSpec(8, 8, 6, 3, 1, 1, drop_rate=0.0), fam,
+                                1e-3, 0.01)
+    y0 = np.asarray(plain.apply(v, x, train=True, mutable=["batch_stats"])[0])
+    xs = np.asarray(x)
+    np.testing.assert_allclose(np.asarray(a)[~dropped] - xs[~dropped],
+                               2.0 * (y0[~dropped] - xs[~dropped]), rtol=1e-4, atol=1e-5)
+    ev = block.apply(v, x, train=False)
+    assert not np.any(np.all(np.asarray(ev) == np.asarray(x), axis=(1, 2, 3)))
