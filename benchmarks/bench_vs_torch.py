@@ -112,7 +112,8 @@ def _torch_net_ops(req):
 
     w, bits, blocks, dw = req["width"], req["bits"], tuple(req["blocks"]), req["decoder_width"]
     if req.get("encoder", "resnet34") == "efficientnet_lite0":
-        net = torch_twin.LiteZebraNet(bits, w, dw, req.get("tail", "new"))
+        net = torch_twin.LiteZebraNet(bits, w, dw, req.get("tail", "new"),
+                                      req.get("tail_stages", 4))
     else:
         net = torch_twin.BinaryCodeNet(bits, w, blocks)
     if req.get("encoder", "resnet34") == "resnet34" and dw != 4 * w:  # narrower decoder
@@ -321,7 +322,8 @@ def torch_runners(worker, cfg, B, channels_last=False):
                        blocks=[int(b) for b in cfg.net.blocks],
                        decoder_width=int(cfg.net.decoder_width) or 4 * int(cfg.net.base_width),
                        input_size=int(cfg.input_size), batch=B, channels_last=channels_last,
-                       encoder=cfg.net.encoder, tail=cfg.net.tail)
+                       encoder=cfg.net.encoder, tail=cfg.net.tail,
+                       tail_stages=int(cfg.net.tail_stages))
     return worker.runner("step"), worker.runner("fwd"), info
 
 
@@ -333,7 +335,8 @@ def bench_network(size, B, steps, worker, channels_last):
     do_torch = worker is not None
     cfg = load_cfg(size)
     batch = random_batch(cfg, B)
-    print(f"\n### {size}: {cfg.net.encoder} (tail {cfg.net.tail}), input {cfg.input_size}, "
+    print(f"\n### {size}: {cfg.net.encoder} (tail {cfg.net.tail}, {cfg.net.tail_stages} "
+          f"stages), input {cfg.input_size}, "
           f"width {cfg.net.base_width}, blocks "
           f"{tuple(cfg.net.blocks)}, decoder {cfg.net.decoder_width or 4 * cfg.net.base_width}, "
           f"{cfg.net.bits} bits, batch {B}, {steps} timed steps (median, interleaved)\n", flush=True)

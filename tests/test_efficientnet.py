@@ -388,3 +388,37 @@ def test_stochastic_depth_drops_whole_samples_by_the_dropout_stream():
                                2.0 * (y0[~dropped] - xs[~dropped]), rtol=1e-4, atol=1e-5)
     ev = block.apply(v, x, train=False)
     assert not np.any(np.all(np.asarray(ev) == np.asarray(x), axis=(1, 2, 3)))
+
+
+def test_the_cpu_recipe_starts_from_the_lite0_package(lite0_file):
+    """experiments/lmo_real.py with the Lite0 encoder and backbone_weights=package: the checks
+    pass and the initial training state holds the package's ImageNet stem and stages 1-3."""
+    from functools import partial
+
+    from zebrajax import config
+    from zebrajax.training import loop
+    from zebrajax.training import state as train_state
+
+    cfg = config.load(str(EXP / "lmo_real.py"), ["net.encoder=efficientnet_lite0",
+                                                  "backbone_weights=package", "input_size=32"])
+    loop.check_sections(cfg)
+    tx = train_state.make_optimizer(cfg)
+    state = jax.jit(partial(train_state.create, cfg, tx=tx))(jax.random.key(0))
+    sd, _ = backbone.read_state_dict(lite0_file)
+    np.testing.assert_array_equal(state.params["features_2_1"]["project_conv"]["kernel"],
+                                  sd["_blocks.2._project_conv.weight"].transpose(2, 3, 1, 0))
+    np.testing.assert_array_equal(state.batch_stats["features_0"]["bn"]["mean"],
+                                  sd["_bn0.running_mean"])
+
+
+@pytest.mark.parametrize("stages,width", [(1, 80), (2, 112), (3, 192), (4, 320)])
+def test_tail_stages_keep_the_first_stages_of_the_tail(stages, width):
+    cfg = model.NetConfig.from_defaults(encoder="efficientnet_lite0", tail_stages=stages,
+                                        base_width=16, decoder_width=32, bits=8)
+    v = model.abstract_variables(model.ZebraPoseNet(cfg), 64)["params"]
+    assert v[f"final_{stages}"]["conv"]["kernel"].shape == (1, 1, width, width)
+    assert v["aspp"]["conv_1x1_1"]["kernel"].shape == (1, 1, width, 64)
+    assert not any(k.startswith(f"final_{stages}_") for k in v)
+    with pytest.raises(ValueError, match="tail_stages"):
+        model.abstract_variables(model.ZebraPoseNet(
+            model.NetConfig.from_defaults(encoder="efficientnet_lite0", tail_stages=5)), 64)

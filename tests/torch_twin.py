@@ -241,21 +241,23 @@ class LiteZebraNet(nn.Module):
     """Lite0 stem + stages 1-3 at their strides, stages 4-7 at stride 1 (dilated for
     tail="imagenet"), 1x1 conv-BN-ReLU6, the ZebraPose ASPP and decoder (``aspp`` = 4 x width)."""
 
-    def __init__(self, bits: int, width: int, decoder_width: int, tail: str = "new"):
+    def __init__(self, bits: int, width: int, decoder_width: int, tail: str = "new",
+                 tail_stages: int = 4):
         super().__init__()
         self.stem = nn.Sequential(SameConv(3, 32, 3, 2, bias=False),
                                   nn.BatchNorm2d(32, eps=1e-3, momentum=0.01), nn.ReLU6())
         stages, d = [], 1
-        for si, (e, k, s, cin, cout, n) in enumerate(LITE0_STAGES):
+        for si, (e, k, s, cin, cout, n) in enumerate(LITE0_STAGES[:3 + tail_stages]):
             if si >= 3:
                 d = d * s if tail == "imagenet" else 1
                 s = 1
             stages.append(nn.Sequential(*[LiteBlock(cin if b == 0 else cout, cout, e, k,
                                                     s if b == 0 else 1, d) for b in range(n)]))
         self.stages = nn.ModuleList(stages)
-        self.final = nn.Sequential(SameConv(320, 320, 1, bias=False),
-                                   nn.BatchNorm2d(320, eps=1e-3, momentum=0.01), nn.ReLU6())
-        aspp = ASPP(1 + bits, width, cin=320, skip_64=24, skip_128=16)
+        top = LITE0_STAGES[2 + tail_stages][4]
+        self.final = nn.Sequential(SameConv(top, top, 1, bias=False),
+                                   nn.BatchNorm2d(top, eps=1e-3, momentum=0.01), nn.ReLU6())
+        aspp = ASPP(1 + bits, width, cin=top, skip_64=24, skip_128=16)
         f = 4 * width
         aspp.upsample_1 = _upsample(f, decoder_width)
         aspp.upsample_2 = _upsample(decoder_width + 24, decoder_width)

@@ -110,6 +110,9 @@ def base() -> ml_collections.ConfigDict:
     # EfficientNet stages 4-7, run at stride 1: "new" (the official: new weights, no dilation)
     # or "imagenet" (dilated so backbone_weights' stages 4-7 fit and are loaded too).
     c.net.tail = "new"
+    # How many of stages 4-7 the EfficientNet tail keeps (4 = the official); the later stages,
+    # the widest (1,152 expanded channels in Lite0), cost most of a CPU step.
+    c.net.tail_stages = 4
     # ImageNet weights for the encoder's first stages (ResNet-34: stem/layer1/layer2;
     # EfficientNet: stem + stages 1-3, + 4-7 with net.tail="imagenet"): "" = random init,
     # "torchvision" = the official file (downloaded once, hash-checked; the paper configs),

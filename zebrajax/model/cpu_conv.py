@@ -32,7 +32,9 @@ Public API (NHWC inputs, HWIO kernels, ``feature_group_count = 1``; anything els
 - :data:`Conv` -- ``functools.partial(nn.Conv, conv_general_dilated=conv_general_dilated)``;
 - :func:`conv_transpose` -- same signature as ``lax.conv_transpose`` (explicit padding);
 - :class:`ConvTranspose` -- ``nn.ConvTranspose`` with the same fields and parameters
-  (checkpoint-compatible) computed by :func:`conv_transpose`.
+  (checkpoint-compatible) computed by :func:`conv_transpose`;
+- :func:`depthwise_conv` -- a depthwise convolution (the EfficientNet encoders), as k*k shifted
+  products with a per-sample kernel gradient (XLA:CPU's grouped convolutions are 10-50x slower).
 """
 
 from __future__ import annotations

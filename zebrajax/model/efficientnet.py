@@ -353,14 +353,16 @@ def tail_dilations(stages: Sequence[Stage]) -> list[int]:
     return out
 
 
-def encoder(x, fam: Family, train: bool, *, tail: str, conv_impl: str, dw_impl: str, dtype):
+def encoder(x, fam: Family, train: bool, *, tail: str, conv_impl: str, dw_impl: str, dtype,
+            tail_stages: int = 4):
     """The ZebraPose EfficientNet encoder, called inside the parent network's compact method
     (the modules are the parent's): -> (x_high at stride 8, x_64 at stride 4, x_128 at stride 2).
 
     - trunk: the stem and stages 1-3 at their own strides (the ImageNet part: torchvision's
       ``features[0:4]`` for B4); x_128 = after stage 1, x_64 = after stage 2;
-    - tail: stages 4-7 of the table at stride 1 (``final_{i}_{b}``), then a 1x1 conv-BN-act to
-      the same width (``final_{n}``).  ``tail = "new"`` is the official ``efficientnet_upsampled``:
+    - tail: stages 4-7 of the table at stride 1 (``final_{i}_{b}``), or only the first
+      ``tail_stages`` of them (the later ones, the widest, cost most of a CPU step), then a 1x1
+      conv-BN-act to the same width (``final_{n}``).  ``tail = "new"`` is the official ``efficientnet_upsampled``:
       new weights, no dilation, BatchNorm eps 1e-3 / momentum 0.01, stochastic depth 0.2 x i / n
       over the tail's own blocks.  ``tail = "imagenet"``: the same shapes, dilated by the strides
       removed (so ImageNet weights of those stages fit and keep their receptive field), with the
@@ -369,7 +371,11 @@ def encoder(x, fam: Family, train: bool, *, tail: str, conv_impl: str, dw_impl: 
     if tail not in TAILS:
         raise ValueError(f"net.tail must be one of {TAILS}, got {tail!r}")
     stages = fam.scaled_stages()
-    trunk, rest = stages[:TRUNK_STAGES], stages[TRUNK_STAGES:]
+    if not 1 <= tail_stages <= len(stages) - TRUNK_STAGES:
+        raise ValueError(f"net.tail_stages must be 1-{len(stages) - TRUNK_STAGES}, got "
+                         f"{tail_stages}")
+    trunk = stages[:TRUNK_STAGES]
+    rest = stages[TRUNK_STAGES:TRUNK_STAGES + tail_stages]
     total = sum(s.layers for s in stages)
     x = stem(x, fam, train, conv_impl, dtype)
     skips = []

@@ -183,6 +183,7 @@ class NetConfig:
     # the ASPP (4x) and default decoder widths.
     encoder: str
     tail: str  # EfficientNet stages 4-7 at stride 1: "new" (the official) or "imagenet"
+    tail_stages: int  # how many of EfficientNet stages 4-7 the tail keeps (4: the official)
 
     def __post_init__(self):
         object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
@@ -240,7 +241,8 @@ class ZebraPoseNet(nn.Module):
         else:  # the modules are this network's own (names features_*, final_*)
             x, x_64, x_128 = efficientnet.encoder(
                 x, efficientnet.family(cfg.encoder), train, tail=cfg.tail, conv_impl=impl,
-                dw_impl="taps" if impl == "cpu" else "xla", dtype=self.dtype)
+                dw_impl="taps" if impl == "cpu" else "xla", dtype=self.dtype,
+                tail_stages=cfg.tail_stages)
         x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, conv_impl=impl, name="aspp")(x, train)
         x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_1")(x, train)
         x = jnp.concatenate([x, x_64], axis=-1)

@@ -52,7 +52,8 @@ def infer_net_config(state_dict: dict, path: str = "<state dict>") -> network.Ne
             raise ValueError(f"{path}: {_EFFNET_STEM} has shape {shapes[_EFFNET_STEM]}; the "
                              "official EfficientNet network is B4 (48, 3, 3, 3)")
         return network.NetConfig(**{**config.base().net, "bits": int(bits), "radix": int(radix),
-                                    "encoder": "efficientnet_b4", "tail": "new"})
+                                    "encoder": "efficientnet_b4", "tail": "new",
+                                    "tail_stages": 4})
     if _STEM not in shapes:
         hint = ""
         if "conv1.weight" in state_dict:
