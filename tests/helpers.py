@@ -1,5 +1,7 @@
 """Small synthetic BOP datasets shared by the test modules."""
 
+import numpy as np
+
 from zebrajax.rendering import labels as labels_lib
 from zebrajax.rendering import synthesis
 from zebrajax.surface import folder
@@ -15,3 +17,13 @@ def synthetic_dataset(root, images: int, seed: int, labels: bool = True):
     if labels:
         labels_lib.run(str(root), "train_pbr", progress=False)
     return root
+
+
+def random_batch(batch: int, size: int, bits: int, seed: int = 0) -> dict:
+    """A training batch of random images, masks and codes at input ``size`` (output size / 2)."""
+    rng = np.random.default_rng(seed)
+    s = size // 2
+    return {"image": rng.integers(0, 255, (batch, size, size, 3), np.uint8),
+            "mask": (rng.random((batch, s, s)) < 0.4).astype(np.float32),
+            "full_mask": (rng.random((batch, s, s)) < 0.5).astype(np.float32),
+            "codes": rng.integers(-1, 2**bits, (batch, s, s)).astype(np.int32)}

@@ -15,23 +15,13 @@ import pytest
 from zebrajax import convert, predict
 from zebrajax.model import backbone, efficientnet, interop, official, weights
 from zebrajax.model import network as model
+from tests import helpers
+from tests.test_convert import _reference, rel_err
 from tests.torchvision_effnet import import_torchvision
 
 REF = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "reference"
 TV_REASON = ("torch or torchvision is not installed (pip install torch torchvision, CPU "
              "wheels); skipping the torchvision comparison")
-
-
-def rel_err(a, b) -> float:
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(np.abs(a - b).max() / np.abs(b).max())
-
-
-def _reference(name):
-    path = REF / name
-    if not path.is_file():
-        pytest.skip(f"official state-dict listing not found at {path}; skipping")
-    return interop.read_reference_tsv(path)
 
 
 def _aliases(name):
@@ -352,10 +342,7 @@ def test_bop22_b4_network_takes_one_training_step():
             lambda p, a: jnp.full(a.shape, 1.0 if p[-1].key == "var" else 0.0, a.dtype),
             abstract.batch_stats),
         opt_state=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), abstract.opt_state))
-    batch = {"image": rng.integers(0, 255, (2, 64, 64, 3), np.uint8),
-             "mask": (rng.random((2, 32, 32)) < 0.4).astype(np.float32),
-             "full_mask": (rng.random((2, 32, 32)) < 0.5).astype(np.float32),
-             "codes": rng.integers(-1, 2**16, (2, 32, 32)).astype(np.int32)}
+    batch = helpers.random_batch(2, 64, 16)
     step = jax.jit(partial(step_lib.train_step, net=model.make_net(cfg),
                            loss_cfg=losses.LossConfig.from_config(cfg), tx=tx, bgr=False))
     before = np.asarray(state.params["final_3_1"]["project_conv"]["kernel"]).copy()

@@ -25,6 +25,7 @@ from zebrajax.training import logger
 from zebrajax.training import loop
 from zebrajax.training import state as train_state
 from zebrajax.training import step as step_lib
+from tests import helpers
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = ["input_size=32", "net.base_width=8", "net.blocks=1,1,1,1", "net.bits=8",
@@ -136,11 +137,7 @@ def test_full_size_paper_network_one_step():
     assert tuple(cfg.net.blocks) == (3, 4, 6, 3) and cfg.net.base_width == 64
     tx = train_state.make_optimizer(cfg)
     state = jax.jit(partial(train_state.create, cfg, tx=tx))(jax.random.key(0))
-    rng = np.random.default_rng(0)
-    batch = {"image": rng.integers(0, 255, (2, 64, 64, 3), np.uint8),
-             "mask": (rng.random((2, 32, 32)) < 0.4).astype(np.float32),
-             "full_mask": (rng.random((2, 32, 32)) < 0.5).astype(np.float32),
-             "codes": rng.integers(-1, 2**16, (2, 32, 32)).astype(np.int32)}
+    batch = helpers.random_batch(2, 64, 16)
     step = jax.jit(partial(step_lib.train_step, net=model.make_net(cfg),
                            loss_cfg=losses.LossConfig.from_config(cfg), tx=tx, bgr=False))
     before = np.asarray(state.params["layer5_2"]["conv2"]["kernel"]).copy()

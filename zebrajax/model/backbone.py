@@ -191,33 +191,42 @@ def check_net(net_cfg) -> None:
                          f"(ResNet-34 layer1 and layer2), got {blocks}")
 
 
-def backbone_arrays(state_dict: dict, template, path: str = "<state dict>") -> dict:
-    """{(collection, *path): array in the Flax layout} for every stem/layer1/layer2 variable of
-    ``template`` (a {"params", "batch_stats"} tree of arrays or ShapeDtypeStructs), taken from a
-    torchvision-named ``state_dict``.  Raises ValueError naming ``path`` and every missing or
-    mis-shaped key."""
+def _gather(state_dict: dict, template, name_of) -> tuple[dict, list[str]]:
+    """({(collection, *path): array in the Flax layout}, errors) for the variables of
+    ``template`` that ``name_of(collection, path)`` names in ``state_dict`` (None: not taken)."""
     out, errors = {}, []
     for collection in ("params", "batch_stats"):
         for var_path, value in interop.flatten(dict(template.get(collection, {}))):
-            key = torchvision_name(collection, var_path)
+            key = name_of(collection, var_path)
             if key is None:
                 continue
             if key not in state_dict:
                 errors.append(f"missing {key}")
                 continue
-            arr = np.asarray(state_dict[key])
-            if var_path[-1] == "kernel":  # (out, in, kh, kw) -> (kh, kw, in, out)
-                arr = np.transpose(arr, (2, 3, 1, 0)) if arr.ndim == 4 else arr
-            want = tuple(value.shape)
-            if arr.shape != want:
+            arr = interop.to_flax_layout(var_path, state_dict[key])
+            if arr.shape != tuple(value.shape):
                 errors.append(f"{key} has shape {tuple(np.shape(state_dict[key]))}, the network "
-                              f"needs {want} (Flax layout) for {'/'.join(var_path)}")
+                              f"needs {tuple(value.shape)} (Flax layout) for {'/'.join(var_path)}")
                 continue
             out[(collection,) + var_path] = arr.astype(value.dtype)
+    return out, errors
+
+
+def backbone_arrays(state_dict: dict, template, path: str = "<state dict>") -> dict:
+    """{(collection, *path): array in the Flax layout} for every stem/layer1/layer2 variable of
+    ``template`` (a {"params", "batch_stats"} tree of arrays or ShapeDtypeStructs), taken from a
+    torchvision-named ``state_dict``.  Raises ValueError naming ``path`` and every missing or
+    mis-shaped key."""
+    out, errors = _gather(state_dict, template, torchvision_name)
+    _raise_if(errors, f"{path}: not torchvision ResNet-34 weights")
+    return out
+
+
+def _raise_if(errors: list[str], what: str) -> None:
+    """A ValueError ``what: error; error; ...`` (the first 10) when there are errors."""
     if errors:
         shown = errors[:10] + ([f"... {len(errors) - 10} more"] if len(errors) > 10 else [])
-        raise ValueError(f"{path}: not torchvision ResNet-34 weights: " + "; ".join(shown))
-    return out
+        raise ValueError(f"{what}: " + "; ".join(shown))
 
 
 def replace(variables, arrays: dict):
@@ -251,29 +260,16 @@ def effnet_arrays(state_dict: dict, template, encoder: str, tail: str,
     mis-shaped key."""
     layout = _effnet_layout(state_dict, path)
     layers = [s.layers for s in efficientnet.family(encoder).scaled_stages()]
-    out, errors = {}, []
-    for collection in ("params", "batch_stats"):
-        for var_path, value in interop.flatten(dict(template.get(collection, {}))):
-            top = var_path[0]
-            if not (top.startswith("features_")
-                    or (tail == "imagenet" and re.fullmatch(r"final_\d+_\d+", top))):
-                continue
-            key = interop.imagenet_effnet_name(var_path, layout, layers)
-            if key is None:
-                continue
-            if key not in state_dict:
-                errors.append(f"missing {key}")
-                continue
-            arr = interop.to_flax_layout(var_path, state_dict[key])
-            if arr.shape != tuple(value.shape):
-                errors.append(f"{key} has shape {tuple(np.shape(state_dict[key]))}, the network "
-                              f"needs {tuple(value.shape)} (Flax layout) for {'/'.join(var_path)}")
-                continue
-            out[(collection,) + var_path] = arr.astype(value.dtype)
-    if errors:
-        shown = errors[:10] + ([f"... {len(errors) - 10} more"] if len(errors) > 10 else [])
-        raise ValueError(f"{path}: not {encoder} ImageNet weights ({layout} layout): "
-                         + "; ".join(shown))
+
+    def name_of(collection, var_path):
+        top = var_path[0]
+        if top.startswith("features_") or (tail == "imagenet"
+                                           and re.fullmatch(r"final_\d+_\d+", top)):
+            return interop.imagenet_effnet_name(var_path, layout, layers)
+        return None
+
+    out, errors = _gather(state_dict, template, name_of)
+    _raise_if(errors, f"{path}: not {encoder} ImageNet weights ({layout} layout)")
     return out
 
 
