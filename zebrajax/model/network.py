@@ -1,4 +1,8 @@
-"""The ZebraPose network in Flax linen: ResNet-34 (OS 8) + ASPP + a two-step skip decoder.
+"""The ZebraPose network in Flax linen: an encoder (OS 8) + ASPP + a two-step skip decoder.
+
+The encoder is ``net.encoder``: the paper's ResNet-34 (below), or an EfficientNet
+(:mod:`zebrajax.model.efficientnet`: the official BOP'22 B4 network, or Lite0), which returns the
+same three maps (stride 8, and the skips at strides 4 and 2) to the same ASPP and decoder.
 
 Input (B, S, S, 3) float32 (normalised RGB; S = 256 in the paper) -> logits at (S/2, S/2):
 ``mask`` (B, S/2, S/2) and ``codes`` (B, S/2, S/2, n_digits) for radix 2, or
