@@ -14,7 +14,7 @@ its batch (``--batch-lite0``; PyTorch twin ``tests/torch_twin.py: LiteZebraNet``
 key=value`` overrides config fields of every size (e.g. ``input_size=128``).
 
 ``--layers`` also times the depthwise convolutions of the EfficientNet encoders: XLA's grouped
-convolution, zebrajax's tap sum (``efficientnet.DepthwiseConv(impl="taps")``, what
+convolution, zebrajax's tap sum (``efficientnet.DepthwiseConv(impl="cpu")``, what
 ``conv_impl = "cpu"`` uses) and PyTorch's (``groups = C``).
 
 Whole-network mode: the jitted zebrajax train step (``zebrajax.training.step.train_step``: network,
@@ -415,7 +415,7 @@ def _dw_fn(stride, dil, pad, impl):
     """The depthwise convolution as zebrajax computes it (kernel (k, k, 1, C))."""
     def f(x, k):
         mod = efficientnet.DepthwiseConv(x.shape[-1], k.shape[0], stride[0], dil[0], pad,
-                                         impl="xla" if impl == "xla" else "taps")
+                                         impl=impl)
         return mod.apply({"params": {"kernel": k}}, x)
     return f
 

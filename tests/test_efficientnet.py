@@ -75,16 +75,16 @@ def test_depthwise_taps_equal_xla(k, s, d, pad):
     x = jax.random.normal(jax.random.key(0), (2, 13, 12, 6))
     pads = tuple(efficientnet.conv_padding(pad, x.shape[1:3], k, s, d))
     mods = {impl: efficientnet.DepthwiseConv(6, k, s, d, pads, impl=impl)
-            for impl in ("xla", "taps")}
+            for impl in ("xla", "cpu")}
     params = mods["xla"].init(jax.random.key(1), x)
     ys = {i: jax.jit(m.apply)(params, x) for i, m in mods.items()}
-    assert ys["xla"].shape == ys["taps"].shape
-    np.testing.assert_allclose(ys["taps"], ys["xla"], rtol=1e-5, atol=1e-5)
+    assert ys["xla"].shape == ys["cpu"].shape
+    np.testing.assert_allclose(ys["cpu"], ys["xla"], rtol=1e-5, atol=1e-5)
     cot = jax.random.normal(jax.random.key(2), ys["xla"].shape)
     grads = {i: jax.jit(jax.grad(lambda p, x, m=m: jnp.sum(m.apply(p, x) * cot),
                                  argnums=(0, 1)))(params, x)
              for i, m in mods.items()}
-    for a, b in zip(jax.tree.leaves(grads["taps"]), jax.tree.leaves(grads["xla"])):
+    for a, b in zip(jax.tree.leaves(grads["cpu"]), jax.tree.leaves(grads["xla"])):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
 
 
@@ -93,7 +93,7 @@ def test_depthwise_matches_a_direct_loop():
     x = np.random.default_rng(0).standard_normal((1, 7, 7, 2)).astype(np.float32)
     k, s, d = 3, 2, 1
     pads = tuple(efficientnet.conv_padding("same", (7, 7), k, s, d))
-    m = efficientnet.DepthwiseConv(2, k, s, d, pads, impl="taps")
+    m = efficientnet.DepthwiseConv(2, k, s, d, pads, impl="cpu")
     params = m.init(jax.random.key(0), x)
     w = np.asarray(params["params"]["kernel"])
     y = np.asarray(m.apply(params, x))

@@ -75,7 +75,7 @@ def test_transposed_conv_matches_pytorch_definition():
     conv = nn.ConvTranspose(co, (3, 3), strides=(2, 2), padding=((1, 2), (1, 2)),
                             transpose_kernel=True, use_bias=False)
     # interop's layout rule for this kernel: torch (in, out, kh, kw) -> flax (kh, kw, out, in).
-    kernel = interop._to_flax_layout(("deconv", "kernel"), w_torch)
+    kernel = interop.to_flax_layout(("deconv", "kernel"), w_torch)
     y = conv.apply({"params": {"kernel": kernel}}, x)
     assert y.shape == (1, 2 * H, 2 * W, co)
     np.testing.assert_allclose(np.asarray(y), ref, rtol=1e-5, atol=1e-5)

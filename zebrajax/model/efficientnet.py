@@ -163,8 +163,8 @@ class DepthwiseConv(nn.Module):
     """A depthwise k x k convolution, kernel (k, k, 1, C) (the layout of ``nn.Conv`` with
     ``feature_group_count = C``; the same parameters).
 
-    ``impl = "xla"``: ``lax.conv_general_dilated`` with C groups.  ``impl = "taps"``
-    (:func:`zebrajax.model.cpu_conv.depthwise_conv`, what ``net.conv_impl = "cpu"`` uses): the sum
+    ``impl`` is the resolved ``net.conv_impl``: ``"xla"``, ``lax.conv_general_dilated`` with C
+    groups; ``"cpu"``, :func:`zebrajax.model.cpu_conv.depthwise_conv`: the sum
     over the k*k kernel taps of a strided slice of the padded input times that tap's C weights,
     with a per-sample kernel gradient; the same values in another order, 3-50x faster than
     XLA:CPU's grouped convolutions and their gradients (``benchmarks/bench_vs_torch.py
@@ -219,7 +219,6 @@ class MBConv(nn.Module):
     bn_eps: float
     bn_momentum: float  # PyTorch convention
     conv_impl: str = "xla"
-    dw_impl: str = "xla"
     kernel_init: nn.initializers.Initializer = trunk_kernel_init
     dtype: jnp.dtype = jnp.float32
 
@@ -238,7 +237,7 @@ class MBConv(nn.Module):
         if b.expand != 1:
             x = act(bn("expand_bn")(conv1x1(mid, "expand_conv")(x)))
         pads = conv_padding(fam.padding, x.shape[1:3], b.kernel, b.stride, b.dilation)
-        x = DepthwiseConv(mid, b.kernel, b.stride, b.dilation, tuple(pads), impl=self.dw_impl,
+        x = DepthwiseConv(mid, b.kernel, b.stride, b.dilation, tuple(pads), impl=self.conv_impl,
                           kernel_init=self.kernel_init, dtype=self.dtype, name="dw_conv")(x)
         x = act(bn("dw_bn")(x))
         if fam.se:
@@ -318,18 +317,18 @@ class EfficientNet(nn.Module):
 
     fam: Family
     num_classes: int = 1000
-    dw_impl: str = "xla"
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         fam = self.fam
-        x = stem(x, fam, train, "xla", jnp.float32)
+        x = stem(x, fam, train, self.conv_impl, jnp.float32)
         for s, blocks in enumerate(block_specs(fam, fam.scaled_stages()), start=1):
             for b, spec in enumerate(blocks):
-                x = MBConv(spec, fam, fam.bn_eps, fam.bn_momentum, dw_impl=self.dw_impl,
+                x = MBConv(spec, fam, fam.bn_eps, fam.bn_momentum, self.conv_impl,
                            name=f"features_{s}_{b}")(x, train)
-        x = ConvBNAct(fam.head_width, 1, 1, fam, fam.bn_eps, fam.bn_momentum, name="head")(
-            x, train)
+        x = ConvBNAct(fam.head_width, 1, 1, fam, fam.bn_eps, fam.bn_momentum, self.conv_impl,
+                      name="head")(x, train)
         x = jnp.mean(x, axis=(1, 2))
         return nn.Dense(self.num_classes, name="fc")(x)
 
@@ -341,6 +340,7 @@ class EfficientNet(nn.Module):
 TRUNK_STAGES = 3  # stages 1-3 keep their strides: the trunk ends at output stride 8
 TAIL_BN = (1e-3, 0.01)  # the official final_layer's BatchNorm (eps, PyTorch momentum)
 TAILS = ("new", "imagenet")
+TAIL_STAGES = len(B0_STAGES) - TRUNK_STAGES  # the most stages the tail can keep (4)
 
 
 def tail_dilations(stages: Sequence[Stage]) -> list[int]:
@@ -353,7 +353,7 @@ def tail_dilations(stages: Sequence[Stage]) -> list[int]:
     return out
 
 
-def encoder(x, fam: Family, train: bool, *, tail: str, conv_impl: str, dw_impl: str, dtype,
+def encoder(x, fam: Family, train: bool, *, tail: str, conv_impl: str, dtype,
             tail_stages: int = 4):
     """The ZebraPose EfficientNet encoder, called inside the parent network's compact method
     (the modules are the parent's): -> (x_high at stride 8, x_64 at stride 4, x_128 at stride 2).
@@ -368,12 +368,7 @@ def encoder(x, fam: Family, train: bool, *, tail: str, conv_impl: str, dw_impl: 
       removed (so ImageNet weights of those stages fit and keep their receptive field), with the
       family's BatchNorm.
     """
-    if tail not in TAILS:
-        raise ValueError(f"net.tail must be one of {TAILS}, got {tail!r}")
-    stages = fam.scaled_stages()
-    if not 1 <= tail_stages <= len(stages) - TRUNK_STAGES:
-        raise ValueError(f"net.tail_stages must be 1-{len(stages) - TRUNK_STAGES}, got "
-                         f"{tail_stages}")
+    stages = fam.scaled_stages()  # (tail and tail_stages are checked by NetConfig)
     trunk = stages[:TRUNK_STAGES]
     rest = stages[TRUNK_STAGES:TRUNK_STAGES + tail_stages]
     total = sum(s.layers for s in stages)
@@ -381,7 +376,7 @@ def encoder(x, fam: Family, train: bool, *, tail: str, conv_impl: str, dw_impl: 
     skips = []
     for s, blocks in enumerate(block_specs(fam, trunk, total=total), start=1):
         for b, spec in enumerate(blocks):
-            x = MBConv(spec, fam, fam.bn_eps, fam.bn_momentum, conv_impl, dw_impl, dtype=dtype,
+            x = MBConv(spec, fam, fam.bn_eps, fam.bn_momentum, conv_impl, dtype=dtype,
                        name=f"features_{s}_{b}")(x, train)
         skips.append(x)
     if tail == "new":
@@ -394,7 +389,7 @@ def encoder(x, fam: Family, train: bool, *, tail: str, conv_impl: str, dw_impl: 
         eps, mom, init = fam.bn_eps, fam.bn_momentum, trunk_kernel_init
     for i, blocks in enumerate(specs):
         for b, spec in enumerate(blocks):
-            x = MBConv(spec, fam, eps, mom, conv_impl, dw_impl, kernel_init=init, dtype=dtype,
+            x = MBConv(spec, fam, eps, mom, conv_impl, kernel_init=init, dtype=dtype,
                        name=f"final_{i}_{b}")(x, train)
     width = rest[-1].cout
     x = ConvBNAct(width, 1, 1, fam, eps, mom, conv_impl, kernel_init=init, dtype=dtype,

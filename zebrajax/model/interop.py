@@ -176,14 +176,12 @@ def _to_torch_layout(path, value):
     return value
 
 
-def _to_flax_layout(path, value):
+def to_flax_layout(path, value):
     value = np.asarray(value)
     if path[-1] == "kernel":  # conv (O, I, kh, kw) -> (kh, kw, I, O); dense (O, I) -> (I, O)
         return np.transpose(value, (2, 3, 1, 0)) if value.ndim == 4 else value.T
     return value
 
-
-to_flax_layout = _to_flax_layout
 
 
 def to_official(variables) -> dict[str, np.ndarray]:
@@ -224,7 +222,7 @@ def from_official(state_dict: dict, template) -> dict:
             if key not in sd:
                 errors.append(f"missing {key}")
                 continue
-            arr = _to_flax_layout(path, sd[key])
+            arr = to_flax_layout(path, sd[key])
             if arr.shape != tuple(np.shape(value)):
                 errors.append(f"{key}: shape {sd[key].shape} does not fit {tuple(np.shape(value))}")
                 continue

@@ -200,6 +200,9 @@ class NetConfig:
             raise ValueError(f"net.encoder must be one of {ENCODERS}, got {self.encoder!r}")
         if self.tail not in efficientnet.TAILS:
             raise ValueError(f"net.tail must be one of {efficientnet.TAILS}, got {self.tail!r}")
+        if not 1 <= self.tail_stages <= efficientnet.TAIL_STAGES:
+            raise ValueError(f"net.tail_stages must be 1-{efficientnet.TAIL_STAGES}, got "
+                             f"{self.tail_stages}")
         self.num_digits  # noqa: B018  (raises for an impossible bits / radix pair)
 
     @classmethod
@@ -245,8 +248,7 @@ class ZebraPoseNet(nn.Module):
         else:  # the modules are this network's own (names features_*, final_*)
             x, x_64, x_128 = efficientnet.encoder(
                 x, efficientnet.family(cfg.encoder), train, tail=cfg.tail, conv_impl=impl,
-                dw_impl="taps" if impl == "cpu" else "xla", dtype=self.dtype,
-                tail_stages=cfg.tail_stages)
+                dtype=self.dtype, tail_stages=cfg.tail_stages)
         x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, conv_impl=impl, name="aspp")(x, train)
         x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_1")(x, train)
         x = jnp.concatenate([x, x_64], axis=-1)
