@@ -46,10 +46,13 @@ def main():
     p.add_argument("--real", required=True, help="the real BOP dataset folder (test split)")
     p.add_argument("--detections", required=True)
     p.add_argument("--config-arg", default=None)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config overrides (those the workdir was trained with)")
     args = p.parse_args()
-    sets = [("synthetic, GT boxes", "eval_synth", [], None),
-            ("real, GT boxes", "eval_real_gt", [f"dataset_root={args.real}"], None),
-            ("real, detections", "eval_real_det", [f"dataset_root={args.real}"], args.detections)]
+    sets = [("synthetic, GT boxes", "eval_synth", args.set, None),
+            ("real, GT boxes", "eval_real_gt", args.set + [f"dataset_root={args.real}"], None),
+            ("real, detections", "eval_real_det", args.set + [f"dataset_root={args.real}"],
+             args.detections)]
     results = [(name, _run(args.config, args.config_arg, args.workdir,
                            os.path.join(args.workdir, sub), ov, det))
                for name, sub, ov, det in sets]

@@ -103,10 +103,17 @@ def test_stem_layer1_layer2_are_replaced_and_nothing_else(npz_weights):
     assert n_replaced == want
 
 
-def test_train_state_create_loads_the_file(npz_weights):
-    """Through the config, under jit as zebrajax.train creates the state."""
+@pytest.mark.parametrize("per_network", ["one", "all"])
+def test_train_state_create_loads_the_file(npz_weights, per_network):
+    """Through the config, under jit as zebrajax.train creates the state; a multi-object
+    network (three heads) starts from the ImageNet encoder the same way."""
     path, sd = npz_weights
-    state = _create(make_cfg(path))
+    cfg = make_cfg(path)
+    if per_network == "all":
+        cfg.objects, cfg.objects_per_network = (1, 5, 6), "all"
+    state = _create(cfg)
+    if per_network == "all":
+        assert state.params["object_heads"]["kernel"].shape[0] == 3 and state.hist.shape[0] == 3
     p, s = state.params, state.batch_stats
     k = lambda name: np.transpose(sd[name], (2, 3, 1, 0))  # noqa: E731  (O,I,kh,kw)->(kh,kw,I,O)
     np.testing.assert_array_equal(p["stem_conv"]["kernel"], k("conv1.weight"))

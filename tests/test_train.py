@@ -17,7 +17,7 @@ import pytest
 from zebrajax import config
 from zebrajax import predict
 from zebrajax import train
-from zebrajax.evaluation import scoring
+from zebrajax.evaluation import scoring, validation
 from zebrajax.model import checkpoint
 from zebrajax.model import losses
 from zebrajax.model import network as model
@@ -88,24 +88,31 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     assert all(np.all(np.isfinite(x)) for x in leaves)
 
 
-def _run(workdir, data_root, steps, env):
+def _run(workdir, data_root, steps, env, extra=()):
     args = [sys.executable, "-m", "zebrajax.train", str(ROOT / "experiments" / "ycbv.py"),
             "--workdir", str(workdir)] + TINY + [f"dataset_root={data_root}", f"num_steps={steps}",
-                                                 "checkpoint_every=10", "log_every=10"]
+                                                 "checkpoint_every=10", "log_every=10"] + list(extra)
     return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-def test_sigkill_and_resume_equals_uninterrupted(tmp_path):
+MULTI = ("objects=1,2", "objects_per_network=all")
+
+
+@pytest.mark.parametrize("layout", ["one", "all"])
+def test_sigkill_and_resume_equals_uninterrupted(tmp_path, layout):
+    """One object's network, and a two-object network (mixed batches, per-object histograms)."""
     data_root = tmp_path / "data"
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    steps = 120
+    steps = 120 if layout == "one" else 60
+    extra = MULTI if layout == "all" else ()
+    sub = "obj_000001" if layout == "one" else checkpoint.MULTI_DIR
     # The uninterrupted reference (it also prepares the shared dataset).
-    ref = _run(tmp_path / "ref", data_root, steps, env)
+    ref = _run(tmp_path / "ref", data_root, steps, env, extra)
     out, err = ref.communicate(timeout=600)
     assert ref.returncode == 0, err.decode()[-3000:]
     # Killed with SIGKILL once a checkpoint exists, then resumed with the same command.
-    victim = _run(tmp_path / "killed", data_root, steps, env)
-    ckpts = tmp_path / "killed" / "obj_000001" / "checkpoints"
+    victim = _run(tmp_path / "killed", data_root, steps, env, extra)
+    ckpts = tmp_path / "killed" / sub / "checkpoints"
     deadline = time.time() + 300
     while time.time() < deadline:
         done = [p for p in ckpts.glob("*") if p.name.isdigit() and (p / "commit_success.txt").exists()] \
@@ -118,13 +125,16 @@ def test_sigkill_and_resume_equals_uninterrupted(tmp_path):
     victim.wait()
     killed_at = max(int(p.name) for p in ckpts.glob("*") if p.name.isdigit())
     assert killed_at < steps
-    resumed = _run(tmp_path / "killed", data_root, steps, env)
+    resumed = _run(tmp_path / "killed", data_root, steps, env, extra)
     out, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err.decode()[-3000:]
-    cfg = _cfg(data_root, [f"num_steps={steps}"])
-    a, da, _ = _final_state(cfg, str(tmp_path / "ref" / "obj_000001"))
-    b, db, _ = _final_state(cfg, str(tmp_path / "killed" / "obj_000001"))
+    cfg = _cfg(data_root, [f"num_steps={steps}"] + list(extra))
+    a, da, _ = _final_state(cfg, str(tmp_path / "ref" / sub))
+    b, db, _ = _final_state(cfg, str(tmp_path / "killed" / sub))
     assert int(a.step) == int(b.step) == steps
+    if layout == "all":  # both objects were seen: each histogram row is set, and they differ
+        h = np.asarray(a.hist)
+        assert h.shape == (2, 8) and np.isfinite(h).all() and not np.allclose(h[0], h[1])
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert da == db
@@ -253,3 +263,40 @@ def test_checkpoints_of_the_old_layout_still_load(tmp_path):
     assert int(s_old.step) == 4
     for x, y in zip(jax.tree.leaves(s_new), jax.tree.leaves(s_old)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_multi_object_network_trains_validates_and_loads_like_per_object_ones(tmp_path):
+    """objects_per_network=all: one workdir, both objects' encodings, best/ chosen over both
+    objects, and the run folder loads as a router, as a folder of per-object networks does."""
+    extra = ["num_steps=4", "checkpoint_every=2", "log_every=2", "val_every=2",
+             "val_split=val_pbr", "synthetic.val_images=3", "val_max_images=3", *MULTI]
+    cfg = _cfg(tmp_path / "data", extra)
+    res = train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)
+    wd = tmp_path / "run" / checkpoint.MULTI_DIR
+    assert set(res) == {1, 2} and res[1] is res[2] and not (tmp_path / "run" / "obj_000001").exists()
+    for o in (1, 2):
+        assert (wd / "encodings" / f"obj_{o:06d}.npz").is_file()
+    rows = [json.loads(l) for l in (wd / "metrics.jsonl").read_text().splitlines()]
+    assert np.asarray(rows[0]["hist"], float).shape == (2, 8)
+    vals = [r["validation"] for r in rows if "validation" in r]
+    assert len(vals) == 2
+    best = json.loads((wd / "best.json").read_text())
+    summary = validation.Validator(cfg, str(wd), (1, 2)).score(predict.load(str(wd)).select(1).variables)
+    assert set(summary["per_object"]) == {"1", "2"}
+    assert summary["add_s_recall"] == pytest.approx(
+        np.mean([summary["per_object"][o]["add_s_recall"] for o in ("1", "2")]))
+    assert best["step"] in (2, 4)
+    router = predict.load(str(tmp_path / "run"))
+    assert isinstance(router, predict.ObjectRouter) and router.objects == (1, 2)
+    assert router.select(2).head == 1 and router.select(1).checkpoint["step"] == 4
+    one = predict.load(str(tmp_path / "run"), obj_id=2, which="best")
+    assert one.obj_id == 2 and one.checkpoint["which"] == "best"
+    with pytest.raises(ValueError, match="not obj 3"):
+        predict.load(str(wd), obj_id=3)
+    # A folder of per-object networks loads the same way.
+    per = _cfg(tmp_path / "data", ["num_steps=2", "checkpoint_every=2", "log_every=2",
+                                   "objects=1,2"])
+    train.train_and_evaluate(per, str(tmp_path / "per"), progress=False)
+    routed = predict.load(str(tmp_path / "per"))
+    assert routed.objects == (1, 2) and routed.select(2).head is None
+    assert routed.select(2).checkpoint["workdir"] == str(tmp_path / "per" / "obj_000002")

@@ -29,6 +29,13 @@ def base() -> ml_collections.ConfigDict:
     c.dataset = "lmo"  # BOP short name (zebrajax.formats.bop.DATASETS): object ids, symmetric lists
     c.dataset_root = ""  # BOP dataset folder (holds models/, train_pbr/, ...)
     c.objects = (1,)  # obj ids; one network per object, trained in turn
+    # "one": the paper's one network per object, each in {workdir}/obj_XXXXXX; "all": one
+    # network for all of them (a shared encoder-decoder, one output head and one EMA histogram
+    # per object, mixed-object batches), in {workdir}/all_objects.
+    c.objects_per_network = "one"
+    # With objects_per_network="all": "balanced" (each object equally often in the batches) or
+    # "proportional" (every instance equally often: objects as often as they appear).
+    c.object_sampling = "balanced"
     c.train_splits = ("train_real", "train_pbr")  # splits mixed in every batch
     c.split_batch = (8, 24)  # samples per batch from each split (sum = batch size)
     # surface encodings; "" -> {dataset_root}/zebrajax_codes; "{dataset_root}" in a value is
@@ -314,6 +321,14 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
         raise ValueError(f"input_size {cfg.input_size} must be a multiple of 16")
     if not cfg.objects:
         raise ValueError("objects must list at least one obj id")
+    if len(set(int(o) for o in cfg.objects)) != len(cfg.objects):
+        raise ValueError(f"objects lists an obj id twice: {tuple(cfg.objects)}")
+    if cfg.objects_per_network not in ("one", "all"):
+        raise ValueError(f"objects_per_network must be 'one' or 'all', got "
+                         f"{cfg.objects_per_network!r}")
+    if cfg.object_sampling not in ("balanced", "proportional"):
+        raise ValueError(f"object_sampling must be 'balanced' or 'proportional', got "
+                         f"{cfg.object_sampling!r}")
 
 
 def batch_size(cfg) -> int:

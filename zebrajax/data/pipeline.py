@@ -6,6 +6,8 @@ Pieces, in the order data flows:
    split with ``visib_fract > min_visib_fract`` (strict, as the official loader).
 2. :class:`BopSource`: grain ``RandomAccessDataSource`` over an index; element = the raw sample
    (full image, masks, code map, pose, K, bbox_visib).
+   :class:`ObjectsSource` joins the sources of several objects (balanced or proportional), for
+   a multi-object network's mixed-object batches.
 3. :func:`make_train_dataset`: a ``MapDataset`` whose element k is training batch k, mixing several
    sources in a fixed number of rows per batch (e.g. 8 real + 24 pbr, the paper's LM-O batch), with
    :class:`zebrajax.data.transforms.TrainTransform` applied to every row.  Infinite, and batch k is a
@@ -281,6 +283,55 @@ class CachedSource:
             self._cache[i] = element
             self._bytes += size
         return dict(element)
+
+
+SAMPLING = ("balanced", "proportional")
+
+
+class ObjectsSource:
+    """The samples of several objects (one source each) as one source, for mixed-object batches.
+
+    ``sampling="proportional"``: the sources one after another (len = sum of theirs), so every
+    instance is read once per epoch and an object as often as it appears.
+    ``sampling="balanced"``: element i is object k = i mod K, its sample (i div K) mod N_k
+    (len = K max_k N_k), so every object is read equally often (a rare object's instances
+    repeat within an epoch, a common one's each appear once).  Stateless and picklable; element
+    i depends only on i.
+    """
+
+    def __init__(self, sources: Sequence, sampling: str = "balanced"):
+        if sampling not in SAMPLING:
+            raise ValueError(f"object sampling must be one of {SAMPLING}, got {sampling!r}")
+        if not sources:
+            raise ValueError("ObjectsSource needs at least one source")
+        for s in sources:
+            if len(s) == 0:
+                raise ValueError(f"{s!r} is empty")
+        self.sources = list(sources)
+        self.sampling = sampling
+        self._sizes = np.array([len(s) for s in self.sources], np.int64)
+        self._starts = np.concatenate([[0], np.cumsum(self._sizes)])
+
+    def __len__(self) -> int:
+        if self.sampling == "balanced":
+            return int(len(self.sources) * self._sizes.max())
+        return int(self._starts[-1])
+
+    def __repr__(self) -> str:
+        return f"ObjectsSource({self.sources!r}, sampling={self.sampling!r})"
+
+    def locate(self, i) -> tuple[int, int]:
+        """(source, index in it) of element i."""
+        i = _source_index(self, i)
+        if self.sampling == "balanced":
+            k = i % len(self.sources)
+            return k, int((i // len(self.sources)) % self._sizes[k])
+        k = int(np.searchsorted(self._starts, i, side="right") - 1)
+        return k, int(i - self._starts[k])
+
+    def __getitem__(self, i) -> dict:
+        k, j = self.locate(i)
+        return self.sources[k][j]
 
 
 # --------------------------------------------------------------------------------------------

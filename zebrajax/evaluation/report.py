@@ -31,7 +31,7 @@ from zebrajax.data import prepare
 from zebrajax.evaluation import detections, metrics, pictures, scoring
 from zebrajax.evaluation import targets as targets_lib
 from zebrajax.formats import bop
-from zebrajax.model.checkpoint import ENCODING_FILE
+from zebrajax.model import checkpoint as ckpt_lib
 from zebrajax.pose import pnp
 from zebrajax.pose import predictor as predictor_lib
 from zebrajax.rendering import labels as labels_lib
@@ -73,7 +73,10 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         codes = os.path.join(out_dir, "codes")
         os.makedirs(codes, exist_ok=True)
         for obj_id in cfg.objects:
-            src = os.path.join(workdir, f"obj_{obj_id:06d}", ENCODING_FILE)
+            try:
+                src = ckpt_lib.object_encoding_path(workdir, obj_id)
+            except FileNotFoundError:
+                continue  # named by the predictor's load below
             if os.path.isfile(src):
                 shutil.copyfile(src, os.path.join(codes, f"obj_{obj_id:06d}.npz"))
         labels_dir = os.path.join(out_dir, f"{split}_codes" + (
@@ -83,7 +86,7 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     per_obj, rows, image_times, pooled_rows = {}, [], [], []
     for obj_id in cfg.objects:
         pred = None if codes_from_labels else predictor_lib.load(
-            os.path.join(workdir, f"obj_{obj_id:06d}"), which=checkpoint)
+            workdir, which=checkpoint, obj_id=int(obj_id))
         r = scoring.evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver_cfg, codes_from_labels,
                             ignore_bits, progress=progress, labels_dir=labels_dir,
                             targets=chosen)

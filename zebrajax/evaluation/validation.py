@@ -8,6 +8,10 @@ recall; ties go to the higher ADD(-S) AUC) is kept in ``{workdir}/best/`` (its v
 state and config) with ``best.json`` (step, split, scores), which
 ``zebrajax.predict.load(..., which="best")`` opens.  The official code selected its best model
 on the test set; a separate validation split avoids that.
+
+A multi-object network is scored on each of its objects; its summary is the mean over them of
+the recall and AUCs (instances and failures summed), with each object's under ``per_object``,
+so ``best/`` is chosen by validation over all its objects.
 """
 
 from __future__ import annotations
@@ -17,9 +21,10 @@ import os
 
 import jax
 import ml_collections
+import numpy as np
 
 from zebrajax.evaluation import scoring
-from zebrajax.model import checkpoint
+from zebrajax.model import checkpoint, network
 from zebrajax.pose import predictor as predictor_lib
 from zebrajax.surface import encoding as encoding_lib
 from zebrajax.training.logger import VAL_KEYS
@@ -42,17 +47,36 @@ def write_json_atomic(path: str, obj) -> None:
     os.replace(tmp, path)
 
 
-class Validator:
-    """Scores a network of one object and keeps the best one in ``{workdir}/best/``."""
+MEAN_KEYS = ("add_s_recall", "auc_add_s_or_add", "auc_add_s")
 
-    def __init__(self, cfg, workdir: str, obj_id: int):
+
+def combine(summaries: dict) -> dict:
+    """One summary of a multi-object network from {obj_id: its summary}: the mean over objects
+    of :data:`MEAN_KEYS`, the sums of instances and failures; a single object's unchanged."""
+    if len(summaries) == 1:
+        return next(iter(summaries.values()))
+    out = {k: float(sum(v[k] for v in summaries.values()) / len(summaries)) for k in MEAN_KEYS}
+    for k in ("instances", "failed"):
+        out[k] = int(sum(v[k] for v in summaries.values()))
+    out["per_object"] = {str(o): {k: v[k] for k in VAL_KEYS} for o, v in summaries.items()}
+    return out
+
+
+class Validator:
+    """Scores a network of one object, or of several (``obj_id`` a sequence: a multi-object
+    network), and keeps the best one in ``{workdir}/best/``."""
+
+    def __init__(self, cfg, workdir: str, obj_id):
         if not cfg.val_split:
             raise ValueError("val_every > 0 needs val_split (a split of dataset_root to score on)")
         split_dir = os.path.join(cfg.dataset_root, cfg.val_split)
         if not os.path.isdir(split_dir):
             raise FileNotFoundError(f"validation split not found: {split_dir} (synthesize it "
                                     "with synthetic.val_images > 0, or set val_every=0)")
-        self.cfg, self.workdir, self.obj_id = cfg, workdir, int(obj_id)
+        self.obj_ids = ((int(obj_id),) if isinstance(obj_id, (int, np.integer))
+                        else tuple(int(o) for o in obj_id))
+        self.multi = bool(network.num_heads(cfg))
+        self.cfg, self.workdir = cfg, workdir
         self.every, self.last_step = int(cfg.val_every), int(cfg.num_steps)
         self.val_cfg = ml_collections.ConfigDict(cfg.to_dict())
         self.val_cfg.test_split = cfg.val_split
@@ -63,20 +87,24 @@ class Validator:
             with open(self.best_path) as f:
                 self.best = json.load(f)
         self._mngr = None
-        self._enc = None
+        self._enc = {}
 
     def due(self, step: int) -> bool:
         return step % self.every == 0 or step == self.last_step
 
     def score(self, variables) -> dict:
         """The validation summary of network ``variables`` ({"params", "batch_stats"})."""
-        if self._enc is None:  # copied into the workdir by the training loop
-            self._enc = encoding_lib.load(os.path.join(self.workdir, checkpoint.ENCODING_FILE))
-        pred = predictor_lib.from_variables(self.cfg, variables, self._enc, self.obj_id)
-        r = scoring.evaluate_object(self.val_cfg, self.obj_id, self.workdir, pred,
-                                    pictures_max=0, progress=False, use_labels=False,
-                                    max_images=self.cfg.val_max_images)
-        return r["summary"]
+        summaries = {}
+        for o in self.obj_ids:
+            if o not in self._enc:  # copied into the workdir by the training loop
+                self._enc[o] = encoding_lib.load(
+                    checkpoint.encoding_path(self.workdir, o if self.multi else None))
+            pred = predictor_lib.from_variables(self.cfg, variables, self._enc[o], o)
+            r = scoring.evaluate_object(self.val_cfg, o, self.workdir, pred,
+                                        pictures_max=0, progress=False, use_labels=False,
+                                        max_images=self.cfg.val_max_images)
+            summaries[o] = r["summary"]
+        return combine(summaries)
 
     def __call__(self, step: int, variables, data_state: dict) -> dict:
         """Score the network after ``step`` steps; keep it in best/ if it is the best so far."""
@@ -105,6 +133,7 @@ class Validator:
             self._mngr = None
 
 
-def make_validator(cfg, workdir: str, obj_id: int) -> Validator | None:
-    """The object's validator, or None when validation is off (``val_every = 0``)."""
+def make_validator(cfg, workdir: str, obj_id) -> Validator | None:
+    """The network's validator (of one obj id, or of a multi-object network's ids), or None
+    when validation is off (``val_every = 0``)."""
     return Validator(cfg, workdir, obj_id) if cfg.val_every else None

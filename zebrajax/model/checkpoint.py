@@ -3,6 +3,11 @@
     {workdir}/checkpoints/{step}/   the newest ``keep`` checkpoints of training
     {workdir}/best/{step}/          the best checkpoint by validation (one kept)
     {workdir}/encoding.npz          the object's surface encoding the network was trained on
+    {workdir}/encodings/obj_{id:06d}.npz   instead, each object's, for a multi-object network
+
+A training run's folder holds one such workdir per object, ``obj_{id:06d}/`` (the paper's one
+network per object), or one for all, ``all_objects/`` (``objects_per_network = "all"``);
+:func:`object_network` finds the one that holds an object.
 
 A checkpoint at step N holds four items:
 
@@ -35,6 +40,8 @@ import orbax.checkpoint as ocp
 CHECKPOINTS = "checkpoints"
 BEST = "best"  # {workdir}/best: the best checkpoint by validation score (one step kept)
 ENCODING_FILE = "encoding.npz"  # the object's surface encoding, copied into each workdir
+ENCODINGS_DIR = "encodings"  # a multi-object network's encodings, obj_{id:06d}.npz each
+MULTI_DIR = "all_objects"  # the multi-object network's workdir in a run folder
 _LEGACY_STATE = "state"  # the single train-state item of checkpoints before the split
 
 
@@ -200,3 +207,65 @@ def resolve_workdir(path: str) -> str:
             return cand
     raise FileNotFoundError(f"no zebrajax checkpoint found at {path} (expected a training workdir "
                             "with checkpoints/, e.g. runs/ycbv/obj_000002)")
+
+
+def object_dir(run_dir: str, obj_id: int) -> str:
+    """``{run_dir}/obj_{id:06d}``: a one-object network's workdir."""
+    return os.path.join(run_dir, f"obj_{int(obj_id):06d}")
+
+
+def encoding_path(workdir: str, obj_id: int | None = None) -> str:
+    """The encoding of a one-object workdir (``obj_id`` None), or of object ``obj_id`` in a
+    multi-object workdir."""
+    if obj_id is None:
+        return os.path.join(workdir, ENCODING_FILE)
+    return os.path.join(workdir, ENCODINGS_DIR, f"obj_{int(obj_id):06d}.npz")
+
+
+def is_multi(cfg_json: dict | None) -> bool:
+    """Whether a saved config describes a multi-object network."""
+    return bool(cfg_json) and cfg_json.get("objects_per_network", "one") == "all"
+
+
+def is_run_dir(path: str) -> bool:
+    """A training run's folder: it holds ``obj_XXXXXX/`` or ``all_objects/`` workdirs, and no
+    checkpoints of its own."""
+    if not os.path.isdir(path) or os.path.isdir(os.path.join(path, CHECKPOINTS)):
+        return False
+    return os.path.isdir(os.path.join(path, MULTI_DIR)) or any(
+        n.startswith("obj_") and os.path.isdir(os.path.join(path, n)) for n in os.listdir(path))
+
+
+def run_objects(run_dir: str) -> list[int]:
+    """The obj ids with a trained network in a run folder (both layouts), sorted."""
+    ids = set()
+    for n in os.listdir(run_dir):
+        if n.startswith("obj_") and n[4:].isdigit() and os.path.isdir(os.path.join(run_dir, n)):
+            ids.add(int(n[4:]))
+    multi = os.path.join(run_dir, MULTI_DIR)
+    for sub in (CHECKPOINTS, BEST):
+        cfg = read_config(multi, sub) if os.path.isdir(os.path.join(multi, sub)) else None
+        if cfg:
+            ids.update(int(o) for o in cfg["objects"])
+    return sorted(ids)
+
+
+def object_network(run_dir: str, obj_id: int) -> str:
+    """The workdir, in a run folder, of the network that poses ``obj_id``: ``obj_{id:06d}/``
+    (one network per object) or ``all_objects/`` when its config lists the object."""
+    one = object_dir(run_dir, obj_id)
+    if os.path.isdir(one):
+        return one
+    multi = os.path.join(run_dir, MULTI_DIR)
+    for sub in (CHECKPOINTS, BEST):
+        cfg = read_config(multi, sub) if os.path.isdir(os.path.join(multi, sub)) else None
+        if cfg and int(obj_id) in [int(o) for o in cfg["objects"]]:
+            return multi
+    raise FileNotFoundError(f"no network for obj {obj_id} in {run_dir}: neither {one} nor a "
+                            f"multi-object network listing it in {multi}")
+
+
+def object_encoding_path(run_dir: str, obj_id: int) -> str:
+    """The encoding of ``obj_id``'s network in a run folder (either layout)."""
+    net = object_network(run_dir, obj_id)
+    return encoding_path(net, obj_id if os.path.basename(net) == MULTI_DIR else None)

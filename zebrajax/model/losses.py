@@ -67,8 +67,12 @@ class LossConfig:
         return codes_lib.num_digits(self.bits, self.radix)
 
 
-def init_hist(cfg: LossConfig) -> jax.Array:
-    """(n_digits,) float32 zeros: the histogram before the first step."""
+def init_hist(cfg: LossConfig, num_objects: int = 0) -> jax.Array:
+    """The histogram before the first step: (n_digits,) zeros for a one-object network, or
+    (num_objects, n_digits) NaN for a multi-object one (NaN: the object was not seen yet; its
+    first batch sets its row, as step 0 does for one object)."""
+    if num_objects:
+        return jnp.full((int(num_objects), cfg.num_digits), jnp.nan, jnp.float32)
     return jnp.zeros((cfg.num_digits,), jnp.float32)
 
 
@@ -92,7 +96,8 @@ def _bce_with_logits(z, g):
     return jnp.maximum(z, 0.0) - z * g + jnp.log1p(jnp.exp(-jnp.abs(z)))
 
 
-def zebrapose_loss(outputs: dict, batch: dict, hist: jax.Array, step: jax.Array, cfg: LossConfig):
+def zebrapose_loss(outputs: dict, batch: dict, hist: jax.Array, step: jax.Array, cfg: LossConfig,
+                   obj_index: jax.Array | None = None):
     """The training loss.
 
     Args:
@@ -100,11 +105,35 @@ def zebrapose_loss(outputs: dict, batch: dict, hist: jax.Array, step: jax.Array,
         (B, H, W, n, r)}.
       batch: {"mask": (B, H, W) visible mask 0/1, "full_mask": (B, H, W) (only for
         mask_target="full"), "codes": (B, H, W) int codes, -1 = background}.
-      hist: (n,) the carried histogram; step: () int, the step of this batch (0 = first).
+      hist: (n,) the carried histogram of a one-object network, or (K, n) one per object of a
+        multi-object network (NaN rows: not seen yet).  step: () int, the step of this batch
+        (0 = first; used for the one-object histogram).
+      obj_index: (B,) int in [0, K), each sample's object (needed with a (K, n) ``hist``).
     Returns:
-      (loss, aux) with aux = {"hist": (n,) the updated histogram, "metrics": dict of scalars and
-      (n,) vectors: mask_loss, code_loss, bit_error (this batch's h), hist, weights}.
+      (loss, aux) with aux = {"hist": the updated histogram, "metrics": dict of scalars and
+      (n,) - or (K, n) - vectors: mask_loss, code_loss, bit_error (this batch's h; NaN for an
+      object absent from the batch), hist, weights}.
+
+    Multi-object: each object k has its own h_k (over its samples' pixels), its own EMA row
+    (updated only when it is in the batch), weights and hierarchical term L_k (per-digit means
+    over its samples' pixels); L_hier = sum_k (B_k / B) L_k with B_k its samples in the batch.
+    With one object this is exactly the one-object loss.  The mask loss is over all pixels.
     """
+    if hist.ndim == 1:  # one object: row 0 of a 1-object histogram; "not seen" = step 0
+        first = jnp.where(step == 0, jnp.nan, hist)[None]
+        loss, aux = _per_object_loss(outputs, batch, first,
+                                     jnp.zeros(outputs["mask"].shape[:1], jnp.int32), cfg)
+        aux["hist"] = aux["hist"][0]
+        for k in ("bit_error", "hist", "weights"):
+            aux["metrics"][k] = aux["metrics"][k][0]
+        return loss, aux
+    if obj_index is None:
+        raise ValueError(f"a per-object histogram {hist.shape} needs obj_index (each sample's "
+                         "object)")
+    return _per_object_loss(outputs, batch, hist, obj_index, cfg)
+
+
+def _per_object_loss(outputs, batch, hist, obj_index, cfg: LossConfig):
     z0 = outputs["mask"].astype(jnp.float32)
     zc = outputs["codes"].astype(jnp.float32)
     target_mask = batch["full_mask"] if cfg.mask_target == "full" else batch["mask"]
@@ -112,7 +141,7 @@ def zebrapose_loss(outputs: dict, batch: dict, hist: jax.Array, step: jax.Array,
     prob = jax.nn.sigmoid(z0)
     mask_loss = jnp.mean(jnp.abs(prob - m))
     pred = jax.lax.stop_gradient((prob > 0.5).astype(jnp.float32))  # (B, H, W)
-    denom_all = pred.size
+    B, H, W = pred.shape
     g = digit_targets(batch["codes"], cfg)  # (B, H, W, n)
     if cfg.radix == 2:
         zc_sg = jax.lax.stop_gradient(zc)
@@ -126,17 +155,28 @@ def zebrapose_loss(outputs: dict, batch: dict, hist: jax.Array, step: jax.Array,
         z_masked = zc * pred[..., None, None]
         logp = jax.nn.log_softmax(z_masked, axis=-1)
         per_px = -jnp.take_along_axis(logp, g[..., None], axis=-1)[..., 0]  # (B, H, W, n)
-    sum_pred = jnp.sum(pred)
-    bit_error = jax.lax.stop_gradient(jnp.sum(err, axis=(0, 1, 2)) / (sum_pred + 1.0))
-    new_hist = jnp.where(step == 0, bit_error, cfg.ema * bit_error + (1.0 - cfg.ema) * hist)
-    w = jax.lax.stop_gradient(hist_weights(new_hist, cfg))
+    # Per-sample sums, then per object through the (B, K) one-hot membership.
+    onehot = jax.nn.one_hot(obj_index, hist.shape[0], dtype=jnp.float32)  # (B, K)
+    count = jnp.sum(onehot, axis=0)  # (K,) samples of each object
+    present = count > 0
+    pred_k = onehot.T @ jnp.sum(pred, axis=(1, 2))  # (K,)
+    err_k = onehot.T @ jnp.sum(err, axis=(1, 2))  # (K, n)
+    bit_error = jax.lax.stop_gradient(err_k / (pred_k + 1.0)[:, None])
+    ema = cfg.ema * bit_error + (1.0 - cfg.ema) * hist
+    new_hist = jnp.where(present[:, None], jnp.where(jnp.isnan(hist), bit_error, ema), hist)
+    w = jax.lax.stop_gradient(jnp.where(present[:, None], hist_weights(new_hist, cfg), 1.0))
     if cfg.masked_mean:
-        per_digit = jnp.sum(per_px * pred[..., None], axis=(0, 1, 2)) / jnp.maximum(sum_pred, 1.0)
+        sums = onehot.T @ jnp.sum(per_px * pred[..., None], axis=(1, 2))
+        per_digit = sums / jnp.maximum(pred_k, 1.0)[:, None]
     else:
-        per_digit = jnp.sum(per_px, axis=(0, 1, 2)) / denom_all
-    code_loss = jnp.sum(w * per_digit) / jnp.sum(w)
+        per_digit = (onehot.T @ jnp.sum(per_px, axis=(1, 2))) / (
+            jnp.maximum(count, 1.0) * (H * W))[:, None]
+    code_k = jnp.sum(w * per_digit, axis=1) / jnp.sum(w, axis=1)  # (K,)
+    code_loss = jnp.sum(count * code_k) / B
     loss = cfg.code_weight * code_loss + mask_loss
+    nan = jnp.float32(jnp.nan)
     metrics = {"loss": loss, "mask_loss": mask_loss, "code_loss": code_loss,
-               "bit_error": bit_error, "hist": new_hist, "weights": w,
-               "pred_mask_fraction": sum_pred / denom_all}
+               "bit_error": jnp.where(present[:, None], bit_error, nan), "hist": new_hist,
+               "weights": jnp.where(present[:, None], w, nan),
+               "pred_mask_fraction": jnp.sum(pred) / pred.size}
     return loss, {"hist": new_hist, "metrics": metrics}

@@ -188,6 +188,11 @@ class NetConfig:
     encoder: str
     tail: str  # EfficientNet stages 4-7 at stride 1: "new" (the official) or "imagenet"
     tail_stages: int  # how many of EfficientNet stages 4-7 the tail keeps (4: the official)
+    # 0: the paper's single head (``conv_1x1_4``, one object); K > 0: one head per object of a
+    # multi-object network (``object_heads``: kernel (K, C, 1 + digits), bias (K, 1 + digits)),
+    # each sample using its own object's (``obj_index``).  Set from the config's
+    # ``objects_per_network`` by :meth:`from_config`, not a ``net`` key.
+    heads: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
@@ -200,6 +205,8 @@ class NetConfig:
             raise ValueError(f"net.encoder must be one of {ENCODERS}, got {self.encoder!r}")
         if self.tail not in efficientnet.TAILS:
             raise ValueError(f"net.tail must be one of {efficientnet.TAILS}, got {self.tail!r}")
+        if int(self.heads) != self.heads or self.heads < 0:
+            raise ValueError(f"heads must be a non-negative integer, got {self.heads!r}")
         if not 1 <= self.tail_stages <= efficientnet.TAIL_STAGES:
             raise ValueError(f"net.tail_stages must be 1-{efficientnet.TAIL_STAGES}, got "
                              f"{self.tail_stages}")
@@ -207,7 +214,7 @@ class NetConfig:
 
     @classmethod
     def from_config(cls, cfg) -> "NetConfig":
-        return cls(**cfg.net)
+        return cls(**cfg.net, heads=num_heads(cfg))
 
     @classmethod
     def from_defaults(cls, **changes) -> "NetConfig":
@@ -226,14 +233,57 @@ class NetConfig:
         return self.bits // s
 
 
+OBJECTS_PER_NETWORK = ("one", "all")
+
+
+def num_heads(cfg) -> int:
+    """The ``heads`` of a config's network: 0 for the paper's one network per object
+    (``objects_per_network = "one"``), else one head per object of ``cfg.objects``."""
+    mode = cfg.get("objects_per_network", "one")
+    if mode not in OBJECTS_PER_NETWORK:
+        raise ValueError(f"objects_per_network must be one of {OBJECTS_PER_NETWORK}, got {mode!r}")
+    return len(cfg.objects) if mode == "all" else 0
+
+
+def object_index(obj_ids: jax.Array, objects) -> jax.Array:
+    """(B,) obj ids -> (B,) int32 head indices: the position of each id in ``objects`` (the
+    config's order).  Ids must be among ``objects`` (training data always are)."""
+    table = jnp.asarray(tuple(int(o) for o in objects), jnp.int32)
+    return jnp.argmax(jnp.asarray(obj_ids, jnp.int32)[:, None] == table[None, :],
+                      axis=1).astype(jnp.int32)
+
+
+class ObjectHeads(nn.Module):
+    """K 1x1 output convolutions, one per object; sample b uses head ``index[b]``.
+
+    Only the gathered head is computed: y_b = x_b W_{index[b]} + c_{index[b]}, each head
+    initialised like a PyTorch 1x1 conv of ``cin`` inputs (as ``conv_1x1_4``)."""
+
+    num: int
+    features: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, index):
+        cin = x.shape[-1]
+        kernel = self.param("kernel", nn.initializers.variance_scaling(
+            1.0 / 3.0, "fan_in", "uniform", in_axis=-2, out_axis=-1, batch_axis=(0,)),
+            (self.num, cin, self.features))
+        bias = self.param("bias", _torch_bias_init(cin), (self.num, self.features))
+        w = jnp.take(kernel, index, axis=0).astype(self.dtype)  # (B, C, O)
+        y = jnp.einsum("bhwc,bco->bhwo", x.astype(self.dtype), w)
+        return y + jnp.take(bias, index, axis=0).astype(self.dtype)[:, None, None, :]
+
+
 class ZebraPoseNet(nn.Module):
-    """The encoder-decoder.  ``__call__(x, train)`` -> {"mask": logits, "codes": logits}."""
+    """The encoder-decoder.  ``__call__(x, train, obj_index)`` -> {"mask": logits, "codes":
+    logits}; ``obj_index`` (B,) int, each sample's head, is needed only with ``heads > 0``."""
 
     config: NetConfig
     dtype: jnp.dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x, train: bool = False):
+    def __call__(self, x, train: bool = False, obj_index=None):
         cfg = self.config
         w = cfg.base_width
         if x.ndim != 4 or x.shape[-1] != 3 or x.shape[1] % 8 or x.shape[2] % 8:
@@ -259,6 +309,18 @@ class ZebraPoseNet(nn.Module):
             f, (1, 1), kernel_init=torch_default_kernel_init, bias_init=_torch_bias_init(cin),
             dtype=self.dtype, name=name)
         n = cfg.num_digits
+        if cfg.heads:
+            if obj_index is None or jnp.shape(obj_index) != (x.shape[0],):
+                raise ValueError(f"a network with {cfg.heads} object heads needs obj_index of "
+                                 f"shape ({x.shape[0]},), got "
+                                 f"{None if obj_index is None else jnp.shape(obj_index)}")
+            y = ObjectHeads(cfg.heads, 1 + n * (cfg.radix if cfg.radix > 2 else 1),
+                            dtype=self.dtype, name="object_heads")(
+                x, jnp.asarray(obj_index, jnp.int32)).astype(jnp.float32)
+            codes = y[..., 1:]
+            if cfg.radix > 2:
+                codes = codes.reshape(codes.shape[:-1] + (n, cfg.radix))
+            return {"mask": y[..., 0], "codes": codes}
         if cfg.radix == 2:
             y = head(1 + n, "conv_1x1_4")(x).astype(jnp.float32)
             return {"mask": y[..., 0], "codes": y[..., 1:]}
@@ -301,7 +363,8 @@ def make_net(cfg) -> ZebraPoseNet:
 def init_variables(net: ZebraPoseNet, rng: jax.Array, input_size: int = 256):
     """{"params": ..., "batch_stats": ...} for a (1, S, S, 3) input."""
     x = jnp.zeros((1, input_size, input_size, 3), jnp.float32)
-    return net.init(rng, x, train=False)
+    index = jnp.zeros((1,), jnp.int32) if net.config.heads else None
+    return net.init(rng, x, train=False, obj_index=index)
 
 
 def abstract_variables(net: ZebraPoseNet, input_size: int = 256):

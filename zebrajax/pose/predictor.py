@@ -3,6 +3,8 @@
     from zebrajax import predict                               # (this module, re-exported)
     predictor = predict.load("runs/ycbv/obj_000002")          # a training workdir (or checkpoint)
     poses = predictor.predict(image_rgb, K, boxes)             # boxes: (N, 4) x, y, w, h px
+    router = predict.load("runs/ycbv")                        # a run folder: all its objects
+    poses = router.predict(image_rgb, K, boxes, obj_ids=ids)  # each box by its object's head
     for p in poses:
         if p.ok:
             print(p.R, p.t, p.score, p.inliers)
@@ -193,11 +195,13 @@ class Predictor:
         the crops (``input_size``, ``crop_method``, ``padding``), ``net.radix``, ``input_bgr``
         and the default solver (``pnp``) come from it, as in training.
       obj_id: the object.  variables, net: the network's, when made by :func:`from_variables`
-        (for :meth:`raw_outputs` on float crops).
+        (for :meth:`raw_outputs` on float crops).  head: the object's head in a multi-object
+        network (None for a one-object network).
     """
 
     def __init__(self, apply_fn: Callable, encoding: encoding_lib.SurfaceEncoding | None,
-                 config=None, *, obj_id: int = 0, variables=None, net=None):
+                 config=None, *, obj_id: int = 0, variables=None, net=None,
+                 head: int | None = None):
         cfg = config_lib.restore(config or {})
         self.apply_fn = apply_fn
         self._encoding = encoding
@@ -210,6 +214,7 @@ class Predictor:
         self.config = json.loads(cfg.to_json())
         self.variables = variables
         self.net = net
+        self.head = head
         self.checkpoint = {}  # {"which", "step", "workdir"} when made by load()
         self._post = {}
 
@@ -247,7 +252,8 @@ class Predictor:
         """
         rois = np.asarray(rois)
         if rois.dtype != np.uint8 and self.net is not None:
-            out = _apply_normalised(self.net, self.variables, jnp.asarray(rois, jnp.float32))
+            out = _apply_normalised(self.net, self.variables, jnp.asarray(rois, jnp.float32),
+                                    _heads(self.head, len(rois)))
             return np.asarray(out["mask"]), np.asarray(out["codes"])
         mask, codes = self.apply_fn(jnp.asarray(rois), None)
         return np.asarray(mask), np.asarray(codes)
@@ -274,9 +280,19 @@ class Predictor:
             self._post[key] = jax.jit(post)
         return self._post[key]
 
+    @property
+    def objects(self) -> tuple[int, ...]:
+        return (self.obj_id,)
+
+    def select(self, obj_id: int) -> "Predictor":
+        """This predictor, if it is ``obj_id``'s (as :meth:`ObjectRouter.select`)."""
+        if int(obj_id) != self.obj_id:
+            raise ValueError(f"this predictor poses obj {self.obj_id}, not obj {obj_id}")
+        return self
+
     def predict(self, image: np.ndarray, K: np.ndarray, boxes, scores=None,
                 solver: str | pnp.SolverConfig | None = None, ignore_bits: int = 0,
-                timings: dict | None = None) -> list[Pose]:
+                timings: dict | None = None, *, obj_ids=None) -> list[Pose]:
         """Poses for the boxes of one image.
 
         Args:
@@ -290,10 +306,17 @@ class Predictor:
           timings: if a dict, filled with the seconds of "crop_network_s" and
             "postprocess_pnp_s" and the raw "outputs" (mask logits, code logits, affines) of the
             boxes, as NumPy arrays.
+          obj_ids: each box's object (as :meth:`ObjectRouter.predict`); here every one must be
+            this predictor's object (None: all are).
         """
         image = check_image(image)
         K = check_K(K)
         all_boxes, all_scores = check_boxes(boxes, scores)
+        if obj_ids is not None:
+            wrong = sorted(set(check_obj_ids(obj_ids, len(all_boxes)).tolist()) - {self.obj_id})
+            if wrong:
+                raise ValueError(f"obj_ids {wrong} given to the predictor of obj {self.obj_id}; "
+                                 "load the run folder for a predictor of several objects")
         if len(all_boxes) == 0:
             return []
         h_img, w_img = image.shape[:2]
@@ -345,22 +368,101 @@ class Predictor:
         return out
 
 
+def check_obj_ids(obj_ids, n: int) -> np.ndarray:
+    """``obj_ids`` as (n,) int64, or a ValueError naming what is wrong."""
+    try:
+        ids = np.asarray(obj_ids).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"obj_ids must be {n} integers, got {obj_ids!r}") from None
+    if ids.shape != (n,):
+        raise ValueError(f"obj_ids has {ids.size} values for {n} boxes")
+    if ids.size and not (np.issubdtype(ids.dtype, np.integer)
+                         or (np.issubdtype(ids.dtype, np.floating) and np.all(ids == np.round(ids)))):
+        raise ValueError(f"obj_ids must be integers, got {ids.tolist()}")
+    return ids.astype(np.int64)
+
+
+class ObjectRouter:
+    """Predictors of several objects behind one :meth:`predict`, which sends each box to its
+    object's network (a head of one multi-object network, or the object's own network).
+
+    :func:`load` returns one for a run folder (``obj_XXXXXX/`` workdirs, ``all_objects/``, or
+    both) or a multi-object workdir; :meth:`select` gives one object's :class:`Predictor`.
+    """
+
+    def __init__(self, predictors: dict):
+        if not predictors:
+            raise ValueError("ObjectRouter needs at least one object's predictor")
+        self.predictors = {int(k): v for k, v in sorted(predictors.items())}
+
+    @property
+    def objects(self) -> tuple[int, ...]:
+        return tuple(self.predictors)
+
+    def select(self, obj_id: int) -> Predictor:
+        """The :class:`Predictor` of ``obj_id``."""
+        if int(obj_id) not in self.predictors:
+            raise ValueError(f"no network for obj {obj_id}: this model poses objects "
+                             f"{list(self.objects)}")
+        return self.predictors[int(obj_id)]
+
+    def predict(self, image: np.ndarray, K: np.ndarray, boxes, scores=None,
+                solver: str | pnp.SolverConfig | None = None, ignore_bits: int = 0, *,
+                obj_ids=None) -> list[Pose]:
+        """Poses for the boxes of one image, box i posed by object ``obj_ids[i]``'s network;
+        the arguments and the per-box contract are :meth:`Predictor.predict`'s.  ``obj_ids``
+        may be left out when the router holds one object."""
+        all_boxes, all_scores = check_boxes(boxes, scores)
+        if obj_ids is None:
+            if len(self.objects) != 1:
+                raise ValueError(f"obj_ids is needed: this model poses objects {list(self.objects)}")
+            obj_ids = [self.objects[0]] * len(all_boxes)
+        ids = check_obj_ids(obj_ids, len(all_boxes))
+        unknown = sorted(set(ids.tolist()) - set(self.objects))
+        if unknown:
+            raise ValueError(f"obj_ids {unknown} have no network: this model poses objects "
+                             f"{list(self.objects)}")
+        image, K = check_image(image), check_K(K)
+        out: list[Pose | None] = [None] * len(all_boxes)
+        for o in sorted(set(ids.tolist())):
+            rows = np.flatnonzero(ids == o)
+            poses = self.predictors[o].predict(
+                image, K, all_boxes[rows], None if all_scores is None else all_scores[rows],
+                solver=solver, ignore_bits=ignore_bits)
+            for r, p in zip(rows, poses):
+                out[r] = p
+        return out
+
+
+def _heads(head: int | None, n: int):
+    return None if head is None else jnp.full((n,), head, jnp.int32)
+
+
 @partial(jax.jit, static_argnames=("net", "bgr"))
-def _forward(variables, images, *, net, bgr: bool):
+def _forward(variables, images, index, *, net, bgr: bool):
     """Mask and code logits of uint8 crops (variables are an argument, so predictors of the same
-    network - e.g. one per validation during training - share one compiled function)."""
-    out = net.apply(variables, network.normalize_images(images, bgr), train=False)
+    network - e.g. one per validation during training - share one compiled function).
+    ``index``: (B,) head indices for a multi-object network, else None."""
+    out = net.apply(variables, network.normalize_images(images, bgr), train=False,
+                    obj_index=index)
     return out["mask"], out["codes"]
 
 
 @partial(jax.jit, static_argnums=(0,))
-def _apply_normalised(net, variables, x):
-    return net.apply(variables, x, train=False)
+def _apply_normalised(net, variables, x, index):
+    return net.apply(variables, x, train=False, obj_index=index)
 
 
-def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last") -> Predictor:
-    """A :class:`Predictor` from a training workdir, a ``checkpoints/`` or ``best/`` folder or one
-    checkpoint step folder (its step is used).
+def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last",
+         obj_id: int | None = None) -> "Predictor | ObjectRouter":
+    """A predictor from a training run.
+
+    ``workdir_or_checkpoint``: a run folder (holding ``obj_XXXXXX/`` or ``all_objects/``), one
+    network's workdir, its ``checkpoints/`` or ``best/`` folder, or one checkpoint step folder
+    (its step is used).  Returns a :class:`Predictor` for one object (a one-object workdir, or
+    ``obj_id`` given), else an :class:`ObjectRouter` over the objects (a run folder or a
+    multi-object workdir), whose ``predict`` routes each box by its obj id.  One-object and
+    multi-object networks load the same way.
 
     ``which``: "last" (the newest checkpoint, or ``step``), "best" (the best one by validation
     ADD(-S), kept in ``best/`` when training validated) or "auto" (best if there is one, else
@@ -369,6 +471,19 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
     if which not in ("last", "best", "auto"):
         raise ValueError(f"which must be 'last', 'best' or 'auto', got {which!r}")
     path = os.path.abspath(os.fspath(workdir_or_checkpoint))
+    if checkpoint.is_run_dir(path):
+        if obj_id is not None:
+            return load(checkpoint.object_network(path, obj_id), step, which, obj_id)
+        objects = checkpoint.run_objects(path)
+        nets: dict[str, object] = {}  # a multi-object network is restored once
+        preds = {}
+        for o in objects:
+            wd = checkpoint.object_network(path, o)
+            if wd not in nets:
+                nets[wd] = load(wd, step, which)
+            got = nets[wd]
+            preds[o] = got.select(o)
+        return ObjectRouter(preds)
     workdir = checkpoint.resolve_workdir(path)
     if os.path.relpath(path, workdir).split(os.sep)[0] == checkpoint.BEST:
         which = "best"
@@ -387,29 +502,55 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
         step, variables = checkpoint.restore_variables(mngr, template, step)
     finally:
         mngr.close()
-    enc_path = os.path.join(workdir, ENCODING_FILE)
-    enc = None  # without one (a converted model without --codes), only raw_outputs() works
-    if os.path.isfile(enc_path):
-        enc = encoding_lib.load(enc_path)
-        if enc.bits != cfg.net.bits:
-            raise ValueError(f"{enc_path} has {enc.bits} bits, the network {cfg.net.bits}")
+    info = {"which": which, "step": int(step), "workdir": workdir}
+    if network.num_heads(cfg):
+        objects = [int(o) for o in cfg.objects]
+        if obj_id is not None and int(obj_id) not in objects:
+            raise ValueError(f"{workdir}: this network poses objects {objects}, not obj {obj_id}")
+        preds = {}
+        for o in objects if obj_id is None else [int(obj_id)]:
+            preds[o] = from_variables(cfg, variables, _read_encoding(
+                checkpoint.encoding_path(workdir, o), cfg), o)
+            preds[o].checkpoint = dict(info)
+        return preds[int(obj_id)] if obj_id is not None else ObjectRouter(preds)
+    enc = _read_encoding(checkpoint.encoding_path(workdir), cfg)
     obj = os.path.basename(workdir)
-    obj_id = int(obj.split("_")[-1]) if obj.startswith("obj_") else int(cfg.objects[0])
-    pred = from_variables(cfg, variables, enc, obj_id)
-    pred.checkpoint = {"which": which, "step": int(step), "workdir": workdir}
+    own = int(obj.split("_")[-1]) if obj.startswith("obj_") else int(cfg.objects[0])
+    if obj_id is not None and int(obj_id) != own:
+        raise ValueError(f"{workdir} is the network of obj {own}, not obj {obj_id}")
+    pred = from_variables(cfg, variables, enc, own)
+    pred.checkpoint = info
     return pred
+
+
+def _read_encoding(path: str, cfg) -> encoding_lib.SurfaceEncoding | None:
+    """The encoding at ``path``, or None without one (a converted model without --codes, for
+    which only raw_outputs() works)."""
+    if not os.path.isfile(path):
+        return None
+    enc = encoding_lib.load(path)
+    if enc.bits != cfg.net.bits:
+        raise ValueError(f"{path} has {enc.bits} bits, the network {cfg.net.bits}")
+    return enc
 
 
 def from_variables(cfg, variables, enc: encoding_lib.SurfaceEncoding, obj_id: int) -> Predictor:
     """A :class:`Predictor` for network ``variables`` ({"params", "batch_stats"}) of the network
     that ``cfg`` describes (a ConfigDict or its saved dict, laid over the defaults by
-    :func:`zebrajax.config.restore`), with the object's encoding ``enc``."""
+    :func:`zebrajax.config.restore`), with the object's encoding ``enc``; for a multi-object
+    network, the head of ``obj_id`` (its position in ``cfg.objects``)."""
     cfg = config_lib.restore(cfg)
     net = network.make_net(cfg)
     bgr = bool(cfg.input_bgr)
+    head = None
+    if net.config.heads:
+        objects = [int(o) for o in cfg.objects]
+        if int(obj_id) not in objects:
+            raise ValueError(f"obj {obj_id} has no head in this network (objects {objects})")
+        head = objects.index(int(obj_id))
 
     def apply_fn(images, crops):
         del crops  # the network sees the crops only
-        return _forward(variables, images, net=net, bgr=bgr)
+        return _forward(variables, images, _heads(head, images.shape[0]), net=net, bgr=bgr)
 
-    return Predictor(apply_fn, enc, cfg, obj_id=obj_id, variables=variables, net=net)
+    return Predictor(apply_fn, enc, cfg, obj_id=obj_id, variables=variables, net=net, head=head)

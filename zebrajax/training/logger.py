@@ -26,11 +26,22 @@ def drop_partial_line(path: str) -> None:
             f.truncate(data.rfind(b"\n") + 1)
 
 
+def _json_value(v: np.ndarray):
+    """A metric as JSON: a float, or nested lists with NaN (an object not seen yet) as null."""
+    if v.ndim == 0:
+        return float(v)
+    return [_json_value(x) if np.ndim(x) else (None if np.isnan(x) else float(x)) for x in v]
+
+
 class MetricsWriter:
     """metrics.jsonl (one JSON row per log step) + TensorBoard (loss terms, per-bit histogram,
-    per-bit weights, validation scores)."""
+    per-bit weights, validation scores).  A multi-object network (``objects``: its obj ids)
+    logs the per-bit vectors as one row per object, under ``{name}/obj_{id:06d}/`` in
+    TensorBoard; NaN (an object not in the batch, or not seen yet) is null in JSON and left
+    out of TensorBoard."""
 
-    def __init__(self, workdir: str):
+    def __init__(self, workdir: str, objects=None):
+        self.objects = None if objects is None else [int(o) for o in objects]
         path = os.path.join(workdir, "metrics.jsonl")
         drop_partial_line(path)  # a run killed mid-write leaves half a row
         self.jsonl = open(path, "a")
@@ -40,20 +51,30 @@ class MetricsWriter:
         row = {"step": step, "steps_per_s": steps_per_s}
         for k, v in metrics.items():
             v = np.asarray(v)
-            row[k] = v.tolist() if v.ndim else float(v)
+            row[k] = _json_value(v)
             if v.ndim == 0:
                 self.tb.add_scalar(f"train/{k}", float(v), step)
+        if self.objects is None:
+            self._per_bit(metrics, step, "", lambda a: a)
+        else:
+            for k, o in enumerate(self.objects):
+                self._per_bit(metrics, step, f"/obj_{o:06d}", lambda a, k=k: a[k])
+        self._row(row)
+
+    def _per_bit(self, metrics: dict, step: int, tag: str, pick) -> None:
         for name in ("hist", "bit_error", "weights"):
-            vec = np.asarray(metrics[name], np.float64)
+            vec = pick(np.asarray(metrics[name], np.float64))
             for j, x in enumerate(vec, start=1):
-                self.tb.add_scalar(f"{name}/digit_{j:02d}", float(x), step)
-        vec = np.asarray(metrics["hist"], np.float64)
+                if np.isfinite(x):
+                    self.tb.add_scalar(f"{name}{tag}/digit_{j:02d}", float(x), step)
+        vec = pick(np.asarray(metrics["hist"], np.float64))
+        if not np.isfinite(vec).all():
+            return
         edges = np.arange(1, len(vec) + 1, dtype=np.float64)
         self.tb.add_histogram_raw(  # one bar per bit position: its EMA error rate
-            "hist/per_bit", min=1.0, max=float(len(vec)), num=int(len(vec)),
+            f"hist{tag}/per_bit", min=1.0, max=float(len(vec)), num=int(len(vec)),
             sum=float(np.sum(edges * vec)), sum_squares=float(np.sum(edges**2 * vec)),
             bucket_limits=edges.tolist(), bucket_counts=vec.tolist(), global_step=step)
-        self._row(row)
 
     def write_validation(self, step: int, summary: dict) -> None:
         for k in VAL_KEYS:
@@ -82,6 +103,7 @@ class NullWriter:
         pass
 
 
-def create(workdir: str):
-    """A :class:`MetricsWriter` on process 0, a :class:`NullWriter` elsewhere."""
-    return MetricsWriter(workdir) if jax.process_index() == 0 else NullWriter()
+def create(workdir: str, objects=None):
+    """A :class:`MetricsWriter` on process 0 (``objects``: a multi-object network's obj ids), a
+    :class:`NullWriter` elsewhere."""
+    return MetricsWriter(workdir, objects) if jax.process_index() == 0 else NullWriter()

@@ -73,21 +73,34 @@ def set_aside(workdir: str) -> str:
 
 
 def object_workdir(workdir: str, obj_id: int) -> str:
-    return os.path.join(workdir, f"obj_{obj_id:06d}")
+    return checkpoint.object_dir(workdir, obj_id)
 
 
-def build_data(cfg, obj_id: int):
-    """The infinite batch dataset (grain MapDataset, element k = batch k) of one object."""
+def network_workdirs(cfg, workdir: str) -> list[tuple[str, tuple[int, ...]]]:
+    """(network workdir, its obj ids) of each network a config trains in the run folder
+    ``workdir``: one per object, or ``all_objects/`` for all (``objects_per_network``)."""
+    objects = tuple(int(o) for o in cfg.objects)
+    if network.num_heads(cfg):
+        return [(os.path.join(workdir, checkpoint.MULTI_DIR), objects)]
+    return [(object_workdir(workdir, o), (o,)) for o in objects]
+
+
+def build_data(cfg, obj_ids):
+    """The infinite batch dataset (grain MapDataset, element k = batch k) of one object, or of
+    several (``obj_ids`` a sequence: each split's rows mix them, by ``cfg.object_sampling``)."""
     root = cfg.dataset_root
     if not root or not os.path.isdir(root):
         raise FileNotFoundError(f"dataset_root {root!r} is not a folder (set dataset_root=...)")
+    many = not isinstance(obj_ids, (int, np.integer))
     sources, sizes = [], []
     for split, n in zip(cfg.train_splits, cfg.split_batch):
         if n == 0:
             continue
-        index = pipeline.index_split(root, split, obj_id, cfg.min_visib_fract,
-                                     codes_dir=prepare.labels_dir(cfg, split))
-        source = pipeline.BopSource(index)
+        per_object = [pipeline.BopSource(pipeline.index_split(
+            root, split, int(o), cfg.min_visib_fract, codes_dir=prepare.labels_dir(cfg, split)))
+            for o in (obj_ids if many else [obj_ids])]
+        source = (pipeline.ObjectsSource(per_object, cfg.object_sampling) if many
+                  else per_object[0])
         if cfg.loader_cache_mb > 0:
             source = pipeline.CachedSource(source, cfg.loader_cache_mb / len(cfg.train_splits))
         sources.append(source)
@@ -95,11 +108,13 @@ def build_data(cfg, obj_id: int):
     return pipeline.make_train_dataset(sources, sizes, TrainTransform.from_config(cfg), cfg.seed)
 
 
-def keep_encoding(cfg, workdir: str, obj_id: int) -> None:
-    """Copy the object's surface encoding into the workdir (the predictor reads it from there);
-    a resumed run must use the very same codes."""
+def keep_encoding(cfg, workdir: str, obj_id: int, multi: bool = False) -> None:
+    """Copy the object's surface encoding into the workdir (the predictor reads it from there;
+    ``encodings/obj_XXXXXX.npz`` in a multi-object workdir); a resumed run must use the very
+    same codes."""
     src = os.path.join(prepare.codes_dir(cfg), f"obj_{obj_id:06d}.npz")
-    dst = os.path.join(workdir, checkpoint.ENCODING_FILE)
+    dst = checkpoint.encoding_path(workdir, obj_id if multi else None)
+    os.makedirs(os.path.dirname(dst), exist_ok=True)
     if not os.path.isfile(src):
         raise FileNotFoundError(f"surface encoding not found: {src}")
     if os.path.isfile(dst):
@@ -137,19 +152,40 @@ def restore_or_init(cfg, mngr, obj_id: int, tx, sharding_, allow_config_change=(
     return state, None
 
 
-def _diverged(obj_id: int, since: int, done: int, mngr, workdir: str) -> TrainingDiverged:
+def _diverged(label: str, since: int, done: int, mngr, workdir: str) -> TrainingDiverged:
     return TrainingDiverged(
-        f"obj {obj_id}: the loss or a gradient became NaN/inf between step {since} and step "
+        f"{label}: the loss or a gradient became NaN/inf between step {since} and step "
         f"{done}; the newest checkpoint (step {mngr.latest_step()}) in {workdir} is the last "
         "good state")
 
 
 def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool = True,
                  allow_config_change=()) -> dict:
-    """Train (or resume) the network of one object.  Returns the last logged metrics (with
-    ``best``, the validator's best, when there is one)."""
+    """Train (or resume) the network of one object (:func:`train_network` of ``(obj_id,)``)."""
+    return train_network(cfg, workdir, (int(obj_id),), validator, progress, allow_config_change)
+
+
+def _label(obj_ids) -> str:
+    return f"obj {obj_ids[0]}" if len(obj_ids) == 1 else f"objs {','.join(map(str, obj_ids))}"
+
+
+def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = True,
+                  allow_config_change=()) -> dict:
+    """Train (or resume) one network in ``workdir``: of one object (``obj_ids`` = (id,), a
+    one-object config), or of all the config's objects (a multi-object config, ``obj_ids`` =
+    ``cfg.objects``).  Returns the last logged metrics (with ``best``, the validator's best,
+    when there is one)."""
+    obj_ids = tuple(int(o) for o in obj_ids)
+    multi = bool(network.num_heads(cfg))
+    if multi and obj_ids != tuple(int(o) for o in cfg.objects):
+        raise ValueError(f"a multi-object network trains all of objects {tuple(cfg.objects)}, "
+                         f"got {obj_ids}")
+    if not multi and len(obj_ids) != 1:
+        raise ValueError(f"objects_per_network='one' trains one object per network, got {obj_ids}")
+    label = _label(obj_ids)
     os.makedirs(workdir, exist_ok=True)
-    keep_encoding(cfg, workdir, obj_id)
+    for o in obj_ids:
+        keep_encoding(cfg, workdir, o, multi)
     mesh = sharding.make_mesh()
     gbatch = config_lib.batch_size(cfg)
     sharding.check_batch_size(gbatch, mesh)
@@ -161,20 +197,21 @@ def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool 
         mngr.close()
         return {"step": int(latest), "status": "finished"}
     attempt = attempt_of(workdir)
-    state, data_state = restore_or_init(cfg, mngr, obj_id, tx, repl, allow_config_change, workdir,
-                                        attempt)
+    state, data_state = restore_or_init(cfg, mngr, obj_ids[0], tx, repl, allow_config_change,
+                                        workdir, attempt)
     guard = cfg.collapse_window if attempt < cfg.collapse_restarts else 0
     start = int(state.step)
     cfg_json = json.loads(cfg.to_json())
-    it = pipeline.make_train_iterator(build_data(cfg, obj_id), num_workers=cfg.num_workers)
+    it = pipeline.make_train_iterator(build_data(cfg, obj_ids if multi else obj_ids[0]),
+                                      num_workers=cfg.num_workers)
     if data_state is not None:
         it.set_state(data_state)
     step_fn = jax.jit(partial(train_step, net=network.make_net(cfg),
                               loss_cfg=LossConfig.from_config(cfg), tx=tx, bgr=cfg.input_bgr,
-                              seed=int(cfg.seed) + attempt),
+                              seed=int(cfg.seed) + attempt, objects=obj_ids if multi else ()),
                       donate_argnums=(0,), out_shardings=(repl, repl, repl))
-    writer = logger.create(workdir)
-    bar = tqdm(total=cfg.num_steps, initial=start, desc=f"train obj {obj_id}", unit="step",
+    writer = logger.create(workdir, obj_ids if multi else None)
+    bar = tqdm(total=cfg.num_steps, initial=start, desc=f"train {label}", unit="step",
                disable=not progress or jax.process_index() != 0, file=sys.stderr,
                dynamic_ncols=True)
     save = lambda: checkpoint.save(mngr, int(state.step), state.variables,  # noqa: E731
@@ -196,7 +233,7 @@ def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool 
             is_val = validator is not None and validator.due(done)
             if is_log or is_ckpt or is_val:
                 if not bool(all_finite):  # checked before any save: bad states are never saved
-                    raise _diverged(obj_id, s_last, done, mngr, workdir)
+                    raise _diverged(label, s_last, done, mngr, workdir)
             if is_ckpt:
                 save()
             if is_log:
@@ -210,7 +247,7 @@ def train_object(cfg, workdir: str, obj_id: int, validator=None, progress: bool 
                                 code=f"{last['code_loss']:.4f}")
                 if guard and done <= guard and last["pred_mask_fraction"] == 0.0:
                     raise MaskCollapsed(
-                        f"obj {obj_id}: the predicted mask is empty at step {done} (attempt "
+                        f"{label}: the predicted mask is empty at step {done} (attempt "
                         f"{attempt}): the code loss has no pixel, and the L1 mask loss's "
                         "gradient vanishes once every logit is far below 0")
             if is_val:
@@ -254,27 +291,28 @@ def check_sections(cfg) -> None:
 
 def train_all(cfg, workdir: str, make_validator=None, progress: bool = True,
               allow_config_change=()) -> dict:
-    """Prepare the data (process 0), then train every object of the config in turn; returns
-    {obj_id: last metrics}.  ``make_validator(cfg, obj_workdir, obj_id)`` gives each object's
-    validator (or None)."""
+    """Prepare the data (process 0), then train every network of the config in turn (one per
+    object, or one for all: :func:`network_workdirs`); returns {obj_id: last metrics} (a
+    multi-object network's under each of its objects).  ``make_validator(cfg, net_workdir,
+    obj_ids)`` gives each network's validator (or None)."""
     check_sections(cfg)
     sharding.maybe_initialize_distributed(cfg.distributed)
     weights.resolve(cfg.backbone_weights, encoder=cfg.net.encoder)  # a download happens now, not after the data work
     if jax.process_index() == 0:
         prepare.prepare(cfg, progress)
     results = {}
-    for obj_id in cfg.objects:
-        wd = object_workdir(workdir, int(obj_id))
-        validator = make_validator(cfg, wd, int(obj_id)) if make_validator else None
+    for wd, obj_ids in network_workdirs(cfg, workdir):
+        validator = make_validator(cfg, wd, obj_ids) if make_validator else None
         while True:
             try:
-                results[int(obj_id)] = train_object(cfg, wd, int(obj_id), validator, progress,
-                                                    allow_config_change)
+                last = train_network(cfg, wd, obj_ids, validator, progress, allow_config_change)
                 break
             except MaskCollapsed as e:
                 dst = set_aside(wd)
                 print(f"warning: {e}; restarting from another initialisation (the attempt is "
                       f"kept in {dst})", file=sys.stderr)
                 if make_validator is not None:
-                    validator = make_validator(cfg, wd, int(obj_id))
+                    validator = make_validator(cfg, wd, obj_ids)
+        for o in obj_ids:
+            results[o] = last
     return results

@@ -18,7 +18,7 @@ class TrainState:
     params: Any
     batch_stats: Any  # BatchNorm running statistics
     opt_state: Any
-    hist: jax.Array  # (n_digits,) float32, the EMA bit-error histogram
+    hist: jax.Array  # (n_digits,) float32 EMA bit-error histogram; (K, n_digits) for K objects
 
     @property
     def variables(self) -> dict:
@@ -79,4 +79,5 @@ def create(cfg, rng: jax.Array, tx: optax.GradientTransformation,
     params = variables["params"]
     return TrainState(step=jnp.zeros((), jnp.int32), params=params,
                       batch_stats=variables["batch_stats"], opt_state=tx.init(params),
-                      hist=losses.init_hist(losses.LossConfig.from_config(cfg)))
+                      hist=losses.init_hist(losses.LossConfig.from_config(cfg),
+                                            network.num_heads(cfg)))

@@ -6,24 +6,30 @@ import jax
 import jax.numpy as jnp
 
 from zebrajax.model import losses
-from zebrajax.model.network import normalize_images
+from zebrajax.model.network import normalize_images, object_index
 from zebrajax.training.state import TrainState
 
 
 def train_step(state: TrainState, batch: dict, *, net, loss_cfg: losses.LossConfig, tx,
-               bgr: bool, seed: int = 0):
+               bgr: bool, seed: int = 0, objects: tuple = ()):
     """One step (jit it with the static keywords bound).  Returns (new state, metrics, finite
     flag: whether the loss and every gradient were finite).
+
+    ``objects``: the obj ids of a multi-object network's heads, in order (``cfg.objects``);
+    each sample's ``batch["obj_id"]`` picks its head and its histogram row.  Empty for a
+    one-object network.
 
     The "dropout" random stream (stochastic depth of the EfficientNet encoders) is a function
     of ``seed`` and the step alone, so a resumed run draws what an uninterrupted one draws."""
     x = normalize_images(batch["image"], bgr)
     rng = jax.random.fold_in(jax.random.key(seed), state.step)
+    index = object_index(batch["obj_id"], objects) if objects else None
 
     def loss_fn(params):
         out, updates = net.apply({"params": params, "batch_stats": state.batch_stats}, x,
-                                 train=True, mutable=["batch_stats"], rngs={"dropout": rng})
-        loss, aux = losses.zebrapose_loss(out, batch, state.hist, state.step, loss_cfg)
+                                 train=True, mutable=["batch_stats"], rngs={"dropout": rng},
+                                 obj_index=index)
+        loss, aux = losses.zebrapose_loss(out, batch, state.hist, state.step, loss_cfg, index)
         return loss, (aux, updates["batch_stats"])
 
     (loss, (aux, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
