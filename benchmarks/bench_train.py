@@ -4,9 +4,12 @@
     python benchmarks/bench_train.py --config quickstart --batches 8,16,32
     python benchmarks/bench_train.py --steps 3
     python benchmarks/bench_train.py --config quickstart --batches 16 --set input_size=96
+    python benchmarks/bench_train.py --config lmo_real --batches 16 --set objects_per_network=all
 
 Prints a Markdown table: images/s for the jitted training step and for the forward pass (eval
 mode), compile time, median step time after one warm-up step.  The device is whatever JAX uses.
+A multi-object config (``objects_per_network=all``) gets batches whose rows cycle through its
+objects, each routed to its head and histogram row.
 """
 
 import argparse
@@ -45,7 +48,7 @@ def main():
     S, s = cfg.input_size, cfg.input_size // 2
     dev = jax.devices()[0]
     print(f"config {args.config}: input {S}, width {cfg.net.base_width}, blocks {tuple(cfg.net.blocks)},"
-          f" {cfg.net.bits} bits; device {dev.device_kind} ({dev.platform}); "
+          f" {cfg.net.bits} bits, {net.config.heads or 1} head(s); device {dev.device_kind} ({dev.platform}); "
           f"{platform.machine()}, {os.cpu_count()} cores; jax {jax.__version__}")
     print("| batch | train img/s | train step s | forward img/s | compile train s |")
     print("|---|---|---|---|---|")
@@ -56,8 +59,12 @@ def main():
             "mask": jnp.asarray(rng.random((B, s, s)) < 0.3, jnp.float32),
             "full_mask": jnp.asarray(rng.random((B, s, s)) < 0.4, jnp.float32),
             "codes": jnp.asarray(rng.integers(-1, 2**cfg.net.bits, (B, s, s)), jnp.int32),
+            "obj_id": jnp.asarray([cfg.objects[i % len(cfg.objects)] for i in range(B)], jnp.int32),
         }
-        step = jax.jit(partial(step_lib.train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=False))
+        objects = tuple(int(o) for o in cfg.objects) if net.config.heads else ()
+        index = model.object_index(batch["obj_id"], objects) if objects else None
+        step = jax.jit(partial(step_lib.train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=False,
+                               objects=objects))
         t0 = time.perf_counter()
         compiled = step.lower(state0, batch).compile()
         t_compile = time.perf_counter() - t0
@@ -70,7 +77,7 @@ def main():
             if i:
                 times.append(time.perf_counter() - t0)
         t_step = statistics.median(times)
-        fwd = jax.jit(lambda v, x: net.apply(v, x))
+        fwd = jax.jit(lambda v, x: net.apply(v, x, obj_index=index))
         v = {"params": state.params, "batch_stats": state.batch_stats}
         x = model.normalize_images(batch["image"])
         jax.block_until_ready(fwd(v, x))

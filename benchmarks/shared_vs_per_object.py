@@ -113,7 +113,7 @@ def main():
             b3, ball = _mean_bits(res)
             iou = f"{m['mask_iou']:.2f}" if m.get("mask_iou") is not None else "-"
             print(f"| {arm} | {name} | {m['instances']} | {100 * m['add_s_recall']:.1f} | "
-                  f"{m['auc_add_s']:.1f} | {m['auc_add_s_or_add']:.1f} | {m['ar_mspd']:.3f} | "
+                  f"{100 * m['auc_add_s']:.1f} | {100 * m['auc_add_s_or_add']:.1f} | {m['ar_mspd']:.3f} | "
                   f"{iou} | {b3:.2f} | {ball:.2f} |")
     return 0
 

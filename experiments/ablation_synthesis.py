@@ -39,6 +39,7 @@ def get_config(arg=None):
     c.name = f"abl_synth_{arg}"
     c.dataset_root = f"runs/abl_synth_{arg}_data"
     c.objects = (5, 8, 9, 12)
+    c.objects_per_network = "one"  # as these were measured (lmo_real.py now shares one network)
     c.synthetic.images = 600
     c.synthetic.test_images = 0
     c.num_steps = 700

@@ -14,9 +14,12 @@ textured table, seen from 500-1,300 mm at 10-85 deg elevation (the ranges of the
 card), up to 6 random textured primitives around them and 2 in front of them, point lights of
 random colour temperature, random materials, and camera effects (white balance, exposure, blur,
 noise, JPEG).  Training adds the official colour augmentation and dynamic zoom-in.  One small
-network per object (width 16, one block per stage, 80x80 crops, 8-bit codes), trained in turn;
-the time budget (90 minutes of synthesis, labels and training on the 2-core VM) sets the
-image count and the steps.  Poses: RANSAC/EPnP with a 2-output-cell threshold and an SQPnP
+network for all 8 objects (``objects_per_network="all"``: width 16, one block per stage, 80x80
+crops, 8-bit codes, a head per object), 16,000 steps, the budget of 8 per-object networks of
+2,000 steps; the shared network won at a fifth of that budget (issue 22, benchmarks/RESULTS.md:
+mask IoU 0.76 against 0.70 on held-out synthetic scenes, no mask collapse).  The time budget
+(90 minutes of synthesis, labels and training on the 2-core VM) sets the image count and the
+steps.  ``objects_per_network=one num_steps=2000`` is the per-object recipe of issue 15.  Poses: RANSAC/EPnP with a 2-output-cell threshold and an SQPnP
 refinement (chosen on the quick start's synthetic validation splits).
 """
 
@@ -43,8 +46,9 @@ def get_config(arg=None):
     c.optim.learning_rate = 2e-3
     c.optim.schedule = "cosine"
     c.optim.warmup_steps = 50
-    c.num_steps = 2000
-    c.checkpoint_every = 400
+    c.objects_per_network = "all"
+    c.num_steps = 16_000  # = 8 objects x 2,000 steps of a per-object network
+    c.checkpoint_every = 1000
     c.log_every = 100
     c.pnp.threshold = 2.0
     c.pnp.threshold_units = "output"

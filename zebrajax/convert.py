@@ -66,7 +66,8 @@ def make_config(net_cfg: network.NetConfig, obj_id: int, step: int = 0, override
     cfg.name = name
     cfg.objects = (int(obj_id),)
     for k, v in dataclasses.asdict(net_cfg).items():
-        cfg.net[k] = v
+        if k != "heads":  # not a net key: official checkpoints are one-object networks
+            cfg.net[k] = v
     cfg.loss.hist_weighting = net_cfg.radix == 2  # the official ablations ran without it
     cfg.input_bgr = True
     cfg.backbone_weights = ""

@@ -4,7 +4,9 @@
     python -m zebrajax.train experiments/quickstart.py          # CPU-sized, synthetic demo data
 
 Prepares the data (synthesis if configured, encodings, code maps), then trains one network per
-object (``objects`` in the config) in ``{workdir}/obj_{id:06d}/`` (:mod:`zebrajax.training.loop`).
+object (``objects`` in the config) in ``{workdir}/obj_{id:06d}/``, or with
+``objects_per_network=all`` one network for all of them in ``{workdir}/all_objects/``
+(:mod:`zebrajax.training.loop`).
 Re-running the same command resumes from the newest checkpoint; a finished object is skipped.
 A resumed run whose config differs in a field that changes the result is an error listing the
 fields, unless ``--allow-config-change`` names them (:mod:`zebrajax.training.resume`).

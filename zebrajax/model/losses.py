@@ -16,6 +16,10 @@ mask (no gradient).
 - radix r > 2: cross-entropy per digit over r logits, masked the same way, w = 1 (the histogram
   is still tracked, as the per-digit error rate, for logging);
 - total: L = alpha L_hier + L_mask, alpha = 3.
+
+A multi-object network carries one histogram row per object, (K, n): each object's h, EMA,
+weights and L_hier are computed over its own samples, and the code term is their mean weighted
+by the objects' sample counts in the batch (:func:`zebrapose_loss`).
 """
 
 from __future__ import annotations

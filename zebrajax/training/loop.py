@@ -1,8 +1,11 @@
-"""The training loop: one network per object, resumable, with an optional validator.
+"""The training loop: one network per object, or one for all, resumable, with an optional validator.
 
 One network per object (``objects`` in the config), trained in turn, each in
 ``{workdir}/obj_{id:06d}/`` (the layout of :mod:`zebrajax.model.checkpoint`) with
-``metrics.jsonl`` and TensorBoard logs (:mod:`zebrajax.training.logger`).  Re-running resumes
+``metrics.jsonl`` and TensorBoard logs (:mod:`zebrajax.training.logger`); or, with
+``objects_per_network = "all"``, one network with a head per object in
+``{workdir}/all_objects/``, trained on batches that mix the objects (``object_sampling``), each
+sample's ``obj_id`` routing it to its head and its object's histogram row.  Re-running resumes
 from the newest checkpoint; a finished object is skipped.  A NaN or inf loss stops the run with
 a message; the newest checkpoint (saved before it) is kept.
 
