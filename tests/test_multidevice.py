@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -22,8 +23,11 @@ from zebrajax.training import sharding
 from zebrajax.training import state as train_state
 from zebrajax.training import step as step_lib
 assert len(jax.devices()) == 4, jax.devices()
+MULTI = os.environ["ZEBRAJAX_TEST_MULTI"] == "1"  # a 3-object network, mixed batches
 cfg = config.load("experiments/quickstart.py", ["input_size=32", "net.base_width=8", "net.bits=4",
-                                                "split_batch=8"])
+                                                "split_batch=8"]
+                  + (["objects=1,2,3", "objects_per_network=all"] if MULTI else []))
+objects = (1, 2, 3) if MULTI else ()
 tx = train_state.make_optimizer(cfg)
 net = model.make_net(cfg)
 loss_cfg = losses.LossConfig.from_config(cfg)
@@ -31,13 +35,15 @@ rng = np.random.default_rng(0)
 batches = [{"image": rng.integers(0, 255, (8, 32, 32, 3), np.uint8),
             "mask": (rng.random((8, 16, 16)) < 0.4).astype(np.float32),
             "full_mask": (rng.random((8, 16, 16)) < 0.5).astype(np.float32),
-            "codes": rng.integers(-1, 16, (8, 16, 16)).astype(np.int32)} for _ in range(3)]
+            "codes": rng.integers(-1, 16, (8, 16, 16)).astype(np.int32),
+            "obj_id": rng.integers(1, 4, (8,)).astype(np.int32)} for _ in range(3)]
 out = {}
 for n in (1, 4):
     mesh = sharding.make_mesh(jax.devices()[:n])
     repl = sharding.replicated(mesh)
     state = jax.jit(partial(train_state.create, cfg, tx=tx), out_shardings=repl)(jax.random.key(0))
-    step = jax.jit(partial(step_lib.train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=False),
+    step = jax.jit(partial(step_lib.train_step, net=net, loss_cfg=loss_cfg, tx=tx, bgr=False,
+                           objects=objects),
                    out_shardings=(repl, repl, repl))
     losses, hists = [], []
     for b in batches:
@@ -54,9 +60,12 @@ print("RESULT" + json.dumps(out))
 """
 
 
-def test_four_devices_equal_one():
+@pytest.mark.parametrize("multi", [False, True])
+def test_four_devices_equal_one(multi):
+    """One network of one object, and one of three objects (per-object heads and histogram
+    rows, batches mixing them)."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
-               JAX_PLATFORMS="cpu")
+               JAX_PLATFORMS="cpu", ZEBRAJAX_TEST_MULTI="1" if multi else "0")
     proc = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -71,3 +80,5 @@ def test_four_devices_equal_one():
     np.testing.assert_allclose(four["param_sum"], one["param_sum"], rtol=1e-4)
     np.testing.assert_allclose(four["bn_mean"], one["bn_mean"], rtol=1e-3, atol=1e-5)
     assert one["loss"][0] != one["loss"][2]  # it trained
+    if multi:
+        assert np.asarray(one["hist"]).shape == (3, 3, 4)  # (steps, objects, bits)
