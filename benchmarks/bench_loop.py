@@ -59,7 +59,7 @@ def main():
     loop_rate = (rows[-1]["step"] - first) / loop_time
     shutil.rmtree(work)
     # (2) the bare step on batches in memory
-    it = pipeline.make_train_iterator(loop.build_data(cfg, obj), num_workers=cfg.num_workers)
+    it = pipeline.make_train_iterator(loop.build_data(cfg, (obj,)), num_workers=cfg.num_workers)
     batches = [next(it) for _ in range(n - first)]
     tx = state_lib.make_optimizer(cfg)
     state = jax.jit(partial(state_lib.create, cfg, tx=tx))(jax.random.key(0))

@@ -21,6 +21,10 @@ import sys
 import ml_collections
 
 
+OBJECTS_PER_NETWORK = ("one", "all")  # the values of objects_per_network
+OBJECT_SAMPLING = ("balanced", "proportional")  # the values of object_sampling
+
+
 def base() -> ml_collections.ConfigDict:
     """Every training field, with the official ZebraPose values as defaults."""
     c = ml_collections.ConfigDict()
@@ -323,11 +327,11 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
         raise ValueError("objects must list at least one obj id")
     if len(set(int(o) for o in cfg.objects)) != len(cfg.objects):
         raise ValueError(f"objects lists an obj id twice: {tuple(cfg.objects)}")
-    if cfg.objects_per_network not in ("one", "all"):
-        raise ValueError(f"objects_per_network must be 'one' or 'all', got "
+    if cfg.objects_per_network not in OBJECTS_PER_NETWORK:
+        raise ValueError(f"objects_per_network must be one of {OBJECTS_PER_NETWORK}, got "
                          f"{cfg.objects_per_network!r}")
-    if cfg.object_sampling not in ("balanced", "proportional"):
-        raise ValueError(f"object_sampling must be 'balanced' or 'proportional', got "
+    if cfg.object_sampling not in OBJECT_SAMPLING:
+        raise ValueError(f"object_sampling must be one of {OBJECT_SAMPLING}, got "
                          f"{cfg.object_sampling!r}")
 
 

@@ -26,6 +26,7 @@ from typing import Sequence
 import grain
 import numpy as np
 
+from zebrajax import config
 from zebrajax.data.transforms import EvalTransform, TrainTransform
 from zebrajax.formats import bop, codemap
 
@@ -285,9 +286,6 @@ class CachedSource:
         return dict(element)
 
 
-SAMPLING = ("balanced", "proportional")
-
-
 class ObjectsSource:
     """The samples of several objects (one source each) as one source, for mixed-object batches.
 
@@ -300,8 +298,9 @@ class ObjectsSource:
     """
 
     def __init__(self, sources: Sequence, sampling: str = "balanced"):
-        if sampling not in SAMPLING:
-            raise ValueError(f"object sampling must be one of {SAMPLING}, got {sampling!r}")
+        if sampling not in config.OBJECT_SAMPLING:
+            raise ValueError(f"object sampling must be one of {config.OBJECT_SAMPLING}, got "
+                             f"{sampling!r}")
         if not sources:
             raise ValueError("ObjectsSource needs at least one source")
         for s in sources:

@@ -84,9 +84,14 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         labels_lib.run(cfg.dataset_root, split, codes, labels_dir, objects=set(cfg.objects),
                        progress=progress, symmetry_aware=cfg.symmetry_aware_labels)
     per_obj, rows, image_times, pooled_rows = {}, [], [], []
+    nets = {}  # network workdir -> its loaded predictor (a multi-object network restored once)
     for obj_id in cfg.objects:
-        pred = None if codes_from_labels else predictor_lib.load(
-            workdir, which=checkpoint, obj_id=int(obj_id))
+        pred = None
+        if not codes_from_labels:
+            wd = ckpt_lib.object_network(workdir, int(obj_id))
+            if wd not in nets:
+                nets[wd] = predictor_lib.load(wd, which=checkpoint)
+            pred = nets[wd].select(int(obj_id))
         r = scoring.evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver_cfg, codes_from_labels,
                             ignore_bits, progress=progress, labels_dir=labels_dir,
                             targets=chosen)

@@ -222,11 +222,6 @@ def encoding_path(workdir: str, obj_id: int | None = None) -> str:
     return os.path.join(workdir, ENCODINGS_DIR, f"obj_{int(obj_id):06d}.npz")
 
 
-def is_multi(cfg_json: dict | None) -> bool:
-    """Whether a saved config describes a multi-object network."""
-    return bool(cfg_json) and cfg_json.get("objects_per_network", "one") == "all"
-
-
 def is_run_dir(path: str) -> bool:
     """A training run's folder: it holds ``obj_XXXXXX/`` or ``all_objects/`` workdirs, and no
     checkpoints of its own."""
@@ -236,33 +231,32 @@ def is_run_dir(path: str) -> bool:
         n.startswith("obj_") and os.path.isdir(os.path.join(path, n)) for n in os.listdir(path))
 
 
-def run_objects(run_dir: str) -> list[int]:
-    """The obj ids with a trained network in a run folder (both layouts), sorted."""
-    ids = set()
-    for n in os.listdir(run_dir):
-        if n.startswith("obj_") and n[4:].isdigit() and os.path.isdir(os.path.join(run_dir, n)):
-            ids.add(int(n[4:]))
+def run_networks(run_dir: str) -> dict[int, str]:
+    """{obj_id: the workdir of the network that poses it} for a run folder, sorted by id: the
+    objects listed by ``all_objects/``'s saved config (read once), and each ``obj_XXXXXX/``,
+    which takes precedence for its object."""
+    nets = {}
     multi = os.path.join(run_dir, MULTI_DIR)
     for sub in (CHECKPOINTS, BEST):
         cfg = read_config(multi, sub) if os.path.isdir(os.path.join(multi, sub)) else None
         if cfg:
-            ids.update(int(o) for o in cfg["objects"])
-    return sorted(ids)
+            nets = {int(o): multi for o in cfg["objects"]}
+            break
+    for n in os.listdir(run_dir):
+        if n.startswith("obj_") and n[4:].isdigit() and os.path.isdir(os.path.join(run_dir, n)):
+            nets[int(n[4:])] = os.path.join(run_dir, n)
+    return dict(sorted(nets.items()))
 
 
 def object_network(run_dir: str, obj_id: int) -> str:
     """The workdir, in a run folder, of the network that poses ``obj_id``: ``obj_{id:06d}/``
     (one network per object) or ``all_objects/`` when its config lists the object."""
-    one = object_dir(run_dir, obj_id)
-    if os.path.isdir(one):
-        return one
-    multi = os.path.join(run_dir, MULTI_DIR)
-    for sub in (CHECKPOINTS, BEST):
-        cfg = read_config(multi, sub) if os.path.isdir(os.path.join(multi, sub)) else None
-        if cfg and int(obj_id) in [int(o) for o in cfg["objects"]]:
-            return multi
-    raise FileNotFoundError(f"no network for obj {obj_id} in {run_dir}: neither {one} nor a "
-                            f"multi-object network listing it in {multi}")
+    net = run_networks(run_dir).get(int(obj_id))
+    if net is None:
+        raise FileNotFoundError(f"no network for obj {obj_id} in {run_dir}: neither "
+                                f"{object_dir(run_dir, obj_id)} nor a multi-object network "
+                                f"listing it in {os.path.join(run_dir, MULTI_DIR)}")
+    return net
 
 
 def object_encoding_path(run_dir: str, obj_id: int) -> str:

@@ -233,15 +233,13 @@ class NetConfig:
         return self.bits // s
 
 
-OBJECTS_PER_NETWORK = ("one", "all")
-
-
 def num_heads(cfg) -> int:
     """The ``heads`` of a config's network: 0 for the paper's one network per object
     (``objects_per_network = "one"``), else one head per object of ``cfg.objects``."""
     mode = cfg.get("objects_per_network", "one")
-    if mode not in OBJECTS_PER_NETWORK:
-        raise ValueError(f"objects_per_network must be one of {OBJECTS_PER_NETWORK}, got {mode!r}")
+    if mode not in config.OBJECTS_PER_NETWORK:
+        raise ValueError(f"objects_per_network must be one of {config.OBJECTS_PER_NETWORK}, got "
+                         f"{mode!r}")
     return len(cfg.objects) if mode == "all" else 0
 
 

@@ -474,16 +474,9 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
     if checkpoint.is_run_dir(path):
         if obj_id is not None:
             return load(checkpoint.object_network(path, obj_id), step, which, obj_id)
-        objects = checkpoint.run_objects(path)
-        nets: dict[str, object] = {}  # a multi-object network is restored once
-        preds = {}
-        for o in objects:
-            wd = checkpoint.object_network(path, o)
-            if wd not in nets:
-                nets[wd] = load(wd, step, which)
-            got = nets[wd]
-            preds[o] = got.select(o)
-        return ObjectRouter(preds)
+        nets = checkpoint.run_networks(path)
+        loaded = {wd: load(wd, step, which) for wd in dict.fromkeys(nets.values())}
+        return ObjectRouter({o: loaded[wd].select(o) for o, wd in nets.items()})
     workdir = checkpoint.resolve_workdir(path)
     if os.path.relpath(path, workdir).split(os.sep)[0] == checkpoint.BEST:
         which = "best"

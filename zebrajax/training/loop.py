@@ -89,20 +89,19 @@ def network_workdirs(cfg, workdir: str) -> list[tuple[str, tuple[int, ...]]]:
 
 
 def build_data(cfg, obj_ids):
-    """The infinite batch dataset (grain MapDataset, element k = batch k) of one object, or of
-    several (``obj_ids`` a sequence: each split's rows mix them, by ``cfg.object_sampling``)."""
+    """The infinite batch dataset (grain MapDataset, element k = batch k) of the objects
+    ``obj_ids``: one, or several (each split's rows mix them, by ``cfg.object_sampling``)."""
     root = cfg.dataset_root
     if not root or not os.path.isdir(root):
         raise FileNotFoundError(f"dataset_root {root!r} is not a folder (set dataset_root=...)")
-    many = not isinstance(obj_ids, (int, np.integer))
     sources, sizes = [], []
     for split, n in zip(cfg.train_splits, cfg.split_batch):
         if n == 0:
             continue
         per_object = [pipeline.BopSource(pipeline.index_split(
             root, split, int(o), cfg.min_visib_fract, codes_dir=prepare.labels_dir(cfg, split)))
-            for o in (obj_ids if many else [obj_ids])]
-        source = (pipeline.ObjectsSource(per_object, cfg.object_sampling) if many
+            for o in obj_ids]
+        source = (pipeline.ObjectsSource(per_object, cfg.object_sampling) if len(per_object) > 1
                   else per_object[0])
         if cfg.loader_cache_mb > 0:
             source = pipeline.CachedSource(source, cfg.loader_cache_mb / len(cfg.train_splits))
@@ -205,8 +204,7 @@ def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = T
     guard = cfg.collapse_window if attempt < cfg.collapse_restarts else 0
     start = int(state.step)
     cfg_json = json.loads(cfg.to_json())
-    it = pipeline.make_train_iterator(build_data(cfg, obj_ids if multi else obj_ids[0]),
-                                      num_workers=cfg.num_workers)
+    it = pipeline.make_train_iterator(build_data(cfg, obj_ids), num_workers=cfg.num_workers)
     if data_state is not None:
         it.set_state(data_state)
     step_fn = jax.jit(partial(train_step, net=network.make_net(cfg),
