@@ -19,8 +19,12 @@ crops, 8-bit codes, a head per object), 16,000 steps, the budget of 8 per-object
 2,000 steps; the shared network won at a fifth of that budget (issue 22, benchmarks/RESULTS.md:
 mask IoU 0.76 against 0.70 on held-out synthetic scenes, no mask collapse).  The time budget
 (90 minutes of synthesis, labels and training on the 2-core VM) sets the image count and the
-steps.  ``objects_per_network=one num_steps=2000`` is the per-object recipe of issue 15.  Poses: RANSAC/EPnP with a 2-output-cell threshold and an SQPnP
-refinement (chosen on the quick start's synthetic validation splits).
+steps.  ``objects_per_network=one num_steps=2000`` is the per-object recipe of issue 15.  The mask
+loss is binary cross-entropy (``loss.mask_loss="bce"``), not the official L1 on the sigmoid,
+whose gradient vanishes on an empty predicted mask: with L1 the driller's mask collapsed to empty
+by step 60 and stayed so (issue 23, ``benchmarks/mask_collapse.py``), with BCE it comes back by
+itself, so no restart guard is needed.  Poses: RANSAC/EPnP with a 2-output-cell threshold and an
+SQPnP refinement (chosen on the quick start's synthetic validation splits).
 """
 
 import os
@@ -43,6 +47,7 @@ def get_config(arg=None):
     c.net.decoder_width = 32
     c.loader_cache_mb = 4096
     c.loss.masked_mean = True
+    c.loss.mask_loss = "bce"  # no fixed point at an empty mask (the L1 loss has one)
     c.optim.learning_rate = 2e-3
     c.optim.schedule = "cosine"
     c.optim.warmup_steps = 50

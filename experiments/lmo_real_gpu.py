@@ -8,7 +8,8 @@
 The scenes of experiments/lmo_real.py (``presets.table_top``), 20,000 of them, fed to the
 full-size network (ResNet-34 from ImageNet, 256x256 crops, 16-bit codes, batch 32 of one
 synthetic split, the paper's Adam 2e-4) for the paper's 380k steps per object; poses by the
-official RANSAC/EPnP path.  Synthesis takes about an hour with 8 rendering processes.
+official RANSAC/EPnP path; the BCE mask loss of ``lmo_real.py`` (the official L1 one can
+collapse to an empty mask, issue 23).  Synthesis takes about an hour with 8 rendering processes.
 """
 
 import os
@@ -29,4 +30,5 @@ def get_config(arg=None):
     c.train_splits = ("train_pbr",)
     c.split_batch = (32,)
     c.crop_method = "crop_square_resize"
+    c.loss.mask_loss = "bce"
     return c

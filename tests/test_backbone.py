@@ -2,6 +2,7 @@
 (config ``backbone_weights``), as the official code initialises them."""
 
 import os
+import re
 from functools import partial
 
 import jax
@@ -185,3 +186,43 @@ def test_features_match_pytorch(tmp_path):
         print(f"{name}: relative error (max|a-b|/max|b|) {err:.2e}")
         assert err < 1e-4, (name, err)
     assert os.path.getsize(path) > 80e6  # the whole ResNet-34 was saved; only part is used
+
+
+@pytest.mark.parametrize("scale", [0.0, 0.1, 1.0])
+def test_backbone_learning_rate_scale(scale):
+    """optim.backbone_lr_scale: Adam's first update is -lr g / (|g| + eps) = -lr sign(g) (closed
+    form), so the loaded layers (stem, layer1, layer2) move by scale x lr and the rest by lr; 0
+    leaves them exactly where they are."""
+    cfg = make_cfg("some/resnet34.npz")  # only the label of the loaded layers matters here
+    cfg.optim.learning_rate, cfg.optim.backbone_lr_scale, cfg.optim.eps = 1e-3, scale, 1e-12
+    params = _template()["params"]
+    grads = jax.tree.map(lambda p: np.random.default_rng(p.size).standard_normal(p.shape)
+                         .astype(np.float32) + 0.1, params)
+    tx = train_state.make_optimizer(cfg)
+    updates, _ = tx.update(grads, tx.init(params), params)
+    seen = set()
+    for (path, u), g in zip(jax.tree.leaves_with_path(updates), jax.tree.leaves(grads)):
+        top = path[0].key
+        loaded = top.startswith(("stem_", "layer1_", "layer2_"))
+        seen.add(loaded)
+        want = -(scale if loaded else 1.0) * 1e-3 * np.sign(g)
+        np.testing.assert_allclose(np.asarray(u), want, rtol=1e-4, atol=1e-12, err_msg=top)
+    assert seen == {True, False}
+
+
+def test_backbone_groups_of_efficientnet():
+    """Lite0's ImageNet layers are features_*; the tail stages join them only with
+    net.tail="imagenet"; the decoder and head never."""
+    for tail, tail_loaded in (("new", False), ("imagenet", True)):
+        cfg = make_cfg("w.npz", encoder="efficientnet_lite0", tail=tail)
+        params = jax.eval_shape(lambda r: model.init_variables(model.make_net(cfg), r, SIZE),
+                                jax.random.key(0))["params"]
+        groups = train_state.param_groups(cfg, params)
+        tops = {k: jax.tree.leaves(v)[0] for k, v in groups.items()}
+        assert any(k.startswith("features_") for k in tops)
+        for k, g in tops.items():
+            stage = re.fullmatch(r"final_\d+_\d+", k) is not None  # final_{stage}_{block}
+            loaded = k.startswith("features_") or (stage and tail_loaded)
+            assert g == ("backbone" if loaded else "rest"), (tail, k)
+        assert {"backbone", "rest"} == set(tops.values())
+        assert any(re.fullmatch(r"final_\d+_\d+", k) for k in tops)  # the tail stages exist

@@ -96,3 +96,32 @@ def test_restore_lays_a_saved_config_over_the_defaults():
         config.restore({"objects": 1})
     with pytest.raises(ValueError, match="split_batch"):
         config.restore({"split_batch": [8]})  # validated: two train_splits
+
+
+@pytest.mark.parametrize("seed,data_seed,want", [(3, -1, 3), (3, 0, 0), (0, 7, 7)])
+def test_data_seed_sets_the_scenes_and_encodings(monkeypatch, tmp_path, seed, data_seed, want):
+    """data_seed (-1 = seed) seeds the synthesized splits (train, test + 10,000) and the surface
+    encodings; seed alone is left to the network and the batches."""
+    from zebrajax.data import prepare
+
+    calls = []
+    monkeypatch.setattr(prepare.synthesis, "synthesize",
+                        lambda s, root, n, split, seed, progress: calls.append((split, seed)))
+    monkeypatch.setattr(prepare.folder, "find_models", lambda d: {1: "m.ply"})
+    monkeypatch.setattr(prepare.folder, "encode_folder",
+                        lambda wanted, out, bits, seed, progress: calls.append(("encode", seed)))
+    monkeypatch.setattr(prepare.labels_lib, "run", lambda *a, **k: None)
+    cfg = config.base()
+    cfg.dataset_root, cfg.seed, cfg.data_seed = str(tmp_path), seed, data_seed
+    cfg.train_splits, cfg.split_batch, cfg.test_split = ("train_pbr",), (4,), "test"
+    cfg.synthetic.demo, cfg.synthetic.images, cfg.synthetic.test_images = True, 2, 1
+    (tmp_path / "train_pbr").mkdir()
+    prepare.prepare(cfg, progress=False)
+    assert calls == [("train_pbr", want), ("test", want + 10_000), ("encode", want)]
+
+
+def test_data_seed_errors():
+    cfg = config.base()
+    cfg.data_seed = -2
+    with pytest.raises(ValueError, match="data_seed"):
+        config.validate(cfg)

@@ -75,9 +75,12 @@ def test_resuming_with_a_changed_config_names_the_fields(trained, tmp_path, capf
     assert "optim.learning_rate changed from 0.0002 to 0.001" in capfd.readouterr().err
 
 
-def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, monkeypatch):
+@pytest.mark.parametrize("mask_loss", ["l1", "bce"])
+def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, monkeypatch,
+                                                               mask_loss):
     """A network whose logged mask fraction is 0 early starts again from another
-    initialisation (the attempt set aside); the restarted one trains to the end."""
+    initialisation (the attempt set aside); the restarted one trains to the end.  With the BCE
+    mask loss (no fixed point at an empty mask) the guard is off: one attempt."""
     import zebrajax.training.loop as loop_mod
 
     wd = tmp_path / "run" / "obj_000001"
@@ -96,9 +99,14 @@ def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, 
     monkeypatch.setattr(loop_mod, "restore_or_init", restore_or_init)
     monkeypatch.setattr(loop_mod, "train_step", step)
     cfg = _cfg(tmp_path / "data", ["num_steps=4", "log_every=1", "checkpoint_every=4",
-                                   "collapse_window=2", "collapse_restarts=1"])
+                                   "collapse_window=2", "collapse_restarts=1",
+                                   f"loss.mask_loss={mask_loss}"])
     out = loop.train_all(cfg, str(tmp_path / "run"), progress=False)
     err = capfd.readouterr().err
+    if mask_loss == "bce":
+        assert "predicted mask is empty" not in err and not (wd / "collapsed_0").exists()
+        assert out[1]["step"] == 4 and attempts == [0]
+        return
     assert "predicted mask is empty at step 1" in err and (wd / "collapsed_0").is_dir()
     assert out[1]["step"] == 4 and (wd / "checkpoints" / "4").is_dir()
     assert attempts == [0, 1]  # attempt 1 folds its number into the initialisation key

@@ -19,12 +19,14 @@ def _bce(z, g):  # BCEWithLogits for one value, written the textbook way
 
 
 def brute_force(mask_logit, code_logit, vis, code_map, hist, step, bits, radix=2, weighting=True,
-                s=3.0, c=0.51, lam=0.05, alpha=3.0, masked_mean=False):
-    """Pixel loops over the formulas of zebrapose-reference §6 (radix 2: per bit; else CE)."""
+                s=3.0, c=0.51, lam=0.05, alpha=3.0, masked_mean=False, mask_loss="l1"):
+    """Pixel loops over the formulas of zebrapose-reference §6 (radix 2: per bit; else CE);
+    ``mask_loss="bce"``: the textbook cross-entropy of the mask probability instead of L1."""
     B, H, W = mask_logit.shape
     k = radix.bit_length() - 1
     n = bits // k
-    mask_loss = sum(abs(_sigmoid(mask_logit[b, y, x]) - vis[b, y, x])
+    mask_px = ((lambda z, m: abs(_sigmoid(z) - m)) if mask_loss == "l1" else _bce)
+    mask_loss = sum(mask_px(mask_logit[b, y, x], vis[b, y, x])
                     for b in range(B) for y in range(H) for x in range(W)) / (B * H * W)
     M = np.array([[[1.0 if _sigmoid(mask_logit[b, y, x]) > 0.5 else 0.0 for x in range(W)]
                    for y in range(H)] for b in range(B)])
@@ -71,13 +73,14 @@ def _random_batch(rng, B=2, H=5, W=6, bits=4, radix=2):
     return mask_logit, code_logit, vis, code_map
 
 
-@pytest.mark.parametrize("weighting,masked_mean,s,c", [
-    (True, False, 3.0, 0.51), (False, False, 3.0, 0.51), (True, True, 0.5, 0.5)])
-def test_binary_loss_and_histogram_over_steps(weighting, masked_mean, s, c):
+@pytest.mark.parametrize("weighting,masked_mean,s,c,mask_loss", [
+    (True, False, 3.0, 0.51, "l1"), (False, False, 3.0, 0.51, "l1"), (True, True, 0.5, 0.5, "l1"),
+    (True, True, 3.0, 0.51, "bce")])
+def test_binary_loss_and_histogram_over_steps(weighting, masked_mean, s, c, mask_loss):
     rng = np.random.default_rng(0)
     bits = 4
     cfg = losses.LossConfig.from_defaults(bits=bits, radix=2, hist_weighting=weighting, sharpness=s, center=c,
-                            masked_mean=masked_mean)
+                            masked_mean=masked_mean, mask_loss=mask_loss)
     fn = jax.jit(lambda o, b, h, st: losses.zebrapose_loss(o, b, h, st, cfg))
     hist_j = losses.init_hist(cfg)
     hist_np = np.zeros(bits)
@@ -88,7 +91,7 @@ def test_binary_loss_and_histogram_over_steps(weighting, masked_mean, s, c):
                        hist_j, jnp.int32(step))
         ref_loss, hist_np, ref_mask, ref_code = brute_force(
             ml, cl, vis, cm, hist_np, step, bits, weighting=weighting, s=s, c=c,
-            masked_mean=masked_mean)
+            masked_mean=masked_mean, mask_loss=mask_loss)
         hist_j = aux["hist"]
         np.testing.assert_allclose(float(loss), ref_loss, rtol=2e-5)
         np.testing.assert_allclose(float(aux["metrics"]["mask_loss"]), ref_mask, rtol=2e-5)
@@ -131,6 +134,28 @@ def test_gradients_only_through_predicted_mask():
     assert np.all(np.asarray(g[0, 0, 0]) != 0) and np.all(np.asarray(g[0, 0, 1]) == 0)
 
 
+@pytest.mark.parametrize("mask_loss", ["l1", "bce"])
+def test_mask_gradient_on_an_empty_predicted_mask(mask_loss):
+    """The collapse fixed point: every logit at -8 (an empty mask), 1 object pixel in 8.  The L1
+    gradient on the missed object pixel is sigmoid'(-8) / N (vanishing); BCE's is
+    (sigmoid(-8) - 1) / N, in closed form."""
+    cfg = losses.LossConfig.from_defaults(bits=2, mask_loss=mask_loss)
+    z = jnp.full((1, 1, 8), -8.0)
+    m = jnp.zeros((1, 1, 8)).at[0, 0, 0].set(1.0)
+    batch = {"mask": m, "codes": jnp.full((1, 1, 8), -1)}
+    g = jax.grad(lambda z: losses.zebrapose_loss({"mask": z, "codes": jnp.zeros((1, 1, 8, 2))},
+                                                 batch, losses.init_hist(cfg), jnp.int32(0),
+                                                 cfg)[0])(z)
+    sig = _sigmoid(-8.0)
+    obj, bg = float(g[0, 0, 0]), float(g[0, 0, 1])
+    if mask_loss == "l1":
+        np.testing.assert_allclose([obj, bg], [-sig * (1 - sig) / 8, sig * (1 - sig) / 8], rtol=1e-4)
+        assert abs(obj) < 1e-4
+    else:
+        np.testing.assert_allclose([obj, bg], [(sig - 1) / 8, sig / 8], rtol=1e-4)
+        assert abs(obj) > 0.1
+
+
 def test_digit_targets_background_is_zero():
     cfg = losses.LossConfig.from_defaults(bits=4, radix=4, hist_weighting=False)
     d = losses.digit_targets(jnp.array([[[-1, 0b1101]]]), cfg)
@@ -138,6 +163,8 @@ def test_digit_targets_background_is_zero():
 
 
 def test_config_errors():
+    with pytest.raises(ValueError, match="mask_loss"):
+        losses.LossConfig.from_defaults(bits=4, mask_loss="dice")
     with pytest.raises(ValueError, match="only for binary"):
         losses.LossConfig.from_defaults(bits=16, radix=4)
     with pytest.raises(ValueError, match="not a multiple"):

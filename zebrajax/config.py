@@ -139,6 +139,9 @@ def base() -> ml_collections.ConfigDict:
     c.loss.code_weight = 3.0  # alpha
     c.loss.masked_mean = False  # False: mean over all pixels, as the official code
     c.loss.mask_target = "visible"  # or "full"
+    # "l1" (official: L1 on the sigmoid; its gradient vanishes on a saturated empty mask) or
+    # "bce" (binary cross-entropy on the mask logit: no such fixed point; zebrajax.model.losses)
+    c.loss.mask_loss = "l1"
     # ---- pose solver (zebrajax.pose.pnp.SolverConfig; evaluate --solver overrides the name)
     c.pnp = ml_collections.ConfigDict()
     c.pnp.solver = "ransac_epnp"  # "ransac_epnp" (the paper's), "magsac" or "gc_ransac"
@@ -163,10 +166,17 @@ def base() -> ml_collections.ConfigDict:
     c.optim.b1 = 0.9
     c.optim.b2 = 0.999
     c.optim.eps = 1e-8
+    # Learning rate of the layers loaded from backbone_weights / the rest's (0 = frozen; 1 = one
+    # rate for all, the paper's); zebrajax.training.state.make_optimizer.
+    c.optim.backbone_lr_scale = 1.0
     c.num_steps = 380_000
-    c.seed = 0
+    c.seed = 0  # the network's initialisation and the batch order
+    # The seed of the synthesized scenes and the surface encodings (-1 = seed): a training seed
+    # can then change with the data fixed, as seed sweeps need.
+    c.data_seed = -1
     # An empty predicted mask at a log step within collapse_window steps restarts the network
-    # from another initialisation (zebrajax.training.loop), at most collapse_restarts times.
+    # from another initialisation (zebrajax.training.loop), at most collapse_restarts times;
+    # only with loss.mask_loss="l1" (with "bce" an empty mask recovers by itself).
     c.collapse_window = 500
     c.collapse_restarts = 3
     # ---- bookkeeping
@@ -333,6 +343,16 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
     if cfg.object_sampling not in OBJECT_SAMPLING:
         raise ValueError(f"object_sampling must be one of {OBJECT_SAMPLING}, got "
                          f"{cfg.object_sampling!r}")
+    data_seed(cfg)
+
+
+def data_seed(cfg) -> int:
+    """The seed of the synthesized scenes and of the surface encodings: ``data_seed``, or
+    ``seed`` where it is -1 (the default, as before ``data_seed`` existed)."""
+    d = int(cfg.get("data_seed", -1))
+    if d < -1:
+        raise ValueError(f"data_seed must be >= 0 or -1 (= seed), got {d}")
+    return int(cfg.seed) if d == -1 else d
 
 
 def batch_size(cfg) -> int:

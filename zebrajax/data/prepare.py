@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 
+from zebrajax import config
 from zebrajax.rendering import labels as labels_lib
 from zebrajax.rendering import synthesis
 from zebrajax.surface import folder
@@ -36,9 +37,10 @@ def synthesize_if_asked(cfg, progress: bool = True) -> None:
     if not s.demo and not s.models:
         raise ValueError("synthetic.images > 0 needs synthetic.models (a BOP models folder) or "
                          "synthetic.demo=True")
-    for split, n, seed in ((cfg.train_splits[0], s.images, cfg.seed),
-                           (cfg.test_split, s.test_images, cfg.seed + 10_000),
-                           (cfg.val_split, s.val_images, cfg.seed + 20_000)):
+    seed0 = config.data_seed(cfg)
+    for split, n, seed in ((cfg.train_splits[0], s.images, seed0),
+                           (cfg.test_split, s.test_images, seed0 + 10_000),
+                           (cfg.val_split, s.val_images, seed0 + 20_000)):
         if n > 0:
             synthesis.synthesize(s, cfg.dataset_root, n, split=split, seed=seed, progress=progress)
 
@@ -54,7 +56,8 @@ def prepare(cfg, progress: bool = True) -> None:
     if missing:
         raise FileNotFoundError(f"{models_dir}: no model for obj ids {missing}")
     wanted = {o: models[o] for o in cfg.objects}
-    folder.encode_folder(wanted, codes_dir(cfg), bits=cfg.net.bits, seed=cfg.seed, progress=progress)
+    folder.encode_folder(wanted, codes_dir(cfg), bits=cfg.net.bits, seed=config.data_seed(cfg),
+                         progress=progress)
     for split, n in zip(cfg.train_splits, cfg.split_batch):
         if n > 0:
             if not os.path.isdir(os.path.join(cfg.dataset_root, split)):

@@ -27,6 +27,7 @@ import shutil
 
 import numpy as np
 
+from zebrajax import config
 from zebrajax.data import prepare
 from zebrajax.evaluation import detections, metrics, pictures, scoring
 from zebrajax.evaluation import targets as targets_lib
@@ -63,7 +64,7 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     if codes_from_labels:  # ground-truth code maps (and masks where missing)
         models = folder.find_models(os.path.join(cfg.dataset_root, "models"))
         folder.encode_folder({o: models[o] for o in cfg.objects}, prepare.codes_dir(cfg),
-                             bits=cfg.net.bits, seed=cfg.seed, progress=progress)
+                             bits=cfg.net.bits, seed=config.data_seed(cfg), progress=progress)
         labels_lib.run(cfg.dataset_root, split, prepare.codes_dir(cfg),
                        prepare.labels_dir(cfg, split), objects=set(cfg.objects), progress=progress,
                        symmetry_aware=cfg.symmetry_aware_labels)

@@ -273,6 +273,16 @@ def effnet_arrays(state_dict: dict, template, encoder: str, tail: str,
     return out
 
 
+def is_pretrained(top: str, net_cfg) -> bool:
+    """Whether the top-level module ``top`` of the network is one that ``backbone_weights``
+    loads: ResNet-34's stem, layer1 and layer2; EfficientNet's ``features_*`` (and the
+    ``final_{i}_{b}`` tail stages with ``net.tail = "imagenet"``)."""
+    if net_cfg.encoder == "resnet34":
+        return bool(_REPLACED.fullmatch(top))
+    return top.startswith("features_") or (net_cfg.tail == "imagenet"
+                                           and re.fullmatch(r"final_\d+_\d+", top) is not None)
+
+
 def load_backbone(variables, path: str | os.PathLike, net_cfg):
     """Initialised zebrajax variables with the stem, layer1 and layer2 (weights and BatchNorm
     statistics) taken from torchvision ResNet-34 ImageNet weights in ``path``.

@@ -4,7 +4,13 @@ Symbols (the official loss code's): z_0 the mask logit, z_j the code logits, g_j
 (or digits), m the target mask (visible by default), M = 1[sigmoid(z_0) > 0.5] the hard predicted
 mask (no gradient).
 
-- mask loss: L_mask = mean_{b,x,y} |sigmoid(z_0) - m|  (L1 on the sigmoid);
+- mask loss: L_mask = mean_{b,x,y} |sigmoid(z_0) - m|  (L1 on the sigmoid, the official
+  ``mask_loss="l1"``), or mean_{b,x,y} BCEWithLogits(z_0, m) (``mask_loss="bce"``).  The L1
+  gradient, dL/dz_0 = sign(sigmoid(z_0) - m) sigmoid'(z_0), weights every pixel alike and
+  vanishes once a logit saturates, so when background pixels (most of a crop) win early, an
+  empty predicted mask is a fixed point: the collapse the training loop's restart guard
+  catches.  The BCE gradient, sigmoid(z_0) - m, stays near -1 on a missed object pixel however
+  negative its logit;
 - batch bit-error rate: h_j = sum |round(sigmoid(z_j)) - g_j| M / (sum M + 1) over the batch;
 - histogram: H <- h at step 0, H <- lam h + (1 - lam) H afterwards (lam = 0.05), updated before
   the weights, so the current batch counts; H is carried in the train state and checkpointed;
@@ -33,6 +39,9 @@ from zebrajax import config
 from zebrajax.surface import codes as codes_lib
 
 
+MASK_LOSSES = ("l1", "bce")
+
+
 @dataclasses.dataclass(frozen=True)
 class LossConfig:
     """The ``loss`` section of the config, whole, with the code's ``bits`` and ``radix``:
@@ -48,6 +57,7 @@ class LossConfig:
     code_weight: float  # alpha
     masked_mean: bool  # False: official mean over all pixels
     mask_target: str  # "visible" (official default) or "full"
+    mask_loss: str = "l1"  # "l1" (official: L1 on the sigmoid) or "bce"
 
     @classmethod
     def from_config(cls, cfg) -> "LossConfig":
@@ -65,6 +75,8 @@ class LossConfig:
                              "hist_weighting=False for radix > 2, as the paper's radix ablation")
         if self.mask_target not in ("visible", "full"):
             raise ValueError(f"mask_target must be 'visible' or 'full', got {self.mask_target!r}")
+        if self.mask_loss not in MASK_LOSSES:
+            raise ValueError(f"loss.mask_loss must be one of {MASK_LOSSES}, got {self.mask_loss!r}")
 
     @property
     def num_digits(self) -> int:
@@ -143,7 +155,10 @@ def _per_object_loss(outputs, batch, hist, obj_index, cfg: LossConfig):
     target_mask = batch["full_mask"] if cfg.mask_target == "full" else batch["mask"]
     m = target_mask.astype(jnp.float32)
     prob = jax.nn.sigmoid(z0)
-    mask_loss = jnp.mean(jnp.abs(prob - m))
+    if cfg.mask_loss == "bce":
+        mask_loss = jnp.mean(_bce_with_logits(z0, m))
+    else:
+        mask_loss = jnp.mean(jnp.abs(prob - m))
     pred = jax.lax.stop_gradient((prob > 0.5).astype(jnp.float32))  # (B, H, W)
     B, H, W = pred.shape
     g = digit_targets(batch["codes"], cfg)  # (B, H, W, n)

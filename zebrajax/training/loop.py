@@ -14,7 +14,10 @@ A collapsed mask is restarted: when the predicted mask is empty at a log step wi
 gradient has vanished (every logit far below 0; observed on LM-O's driller and glue at Adam
 2e-3); the attempt is moved to ``obj_XXXXXX/collapsed_{k}/`` and the network starts again from
 another initialisation, up to ``collapse_restarts`` times.  A run that never collapses is
-unchanged.
+unchanged.  The guard watches only the L1 mask loss (``loss.mask_loss = "l1"``, the official):
+with ``"bce"`` an empty mask is no fixed point (the gradient on a missed object pixel stays near
+-1; measured in benchmarks/mask_collapse.py: driller's masks come back from empty by themselves),
+so nothing is restarted.
 
 Validation is injected: ``train_object(..., validator=V)`` calls ``V.due(step)`` after every
 step and ``V(step, variables, data_state)`` when due (the evaluation side builds validators,
@@ -201,7 +204,8 @@ def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = T
     attempt = attempt_of(workdir)
     state, data_state = restore_or_init(cfg, mngr, obj_ids[0], tx, repl, allow_config_change,
                                         workdir, attempt)
-    guard = cfg.collapse_window if attempt < cfg.collapse_restarts else 0
+    guard = (cfg.collapse_window if attempt < cfg.collapse_restarts
+             and cfg.loss.mask_loss == "l1" else 0)
     start = int(state.step)
     cfg_json = json.loads(cfg.to_json())
     it = pipeline.make_train_iterator(build_data(cfg, obj_ids), num_workers=cfg.num_workers)

@@ -51,9 +51,39 @@ def learning_rate(cfg):
     raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
 
 
+def param_groups(cfg, params) -> Any:
+    """``params``' tree with each leaf labelled "backbone" (a layer that ``backbone_weights``
+    loads: :func:`zebrajax.model.backbone.is_pretrained`) or "rest"."""
+    return jax.tree_util.tree_map_with_path(
+        lambda path, _: "backbone" if backbone.is_pretrained(str(path[0].key), cfg.net)
+        else "rest", params)
+
+
 def make_optimizer(cfg) -> optax.GradientTransformation:
-    """Adam (the paper: fixed 2e-4, no weight decay) with :func:`learning_rate`."""
-    return optax.adam(learning_rate(cfg), b1=cfg.optim.b1, b2=cfg.optim.b2, eps=cfg.optim.eps)
+    """Adam (the paper: fixed 2e-4, no weight decay) with :func:`learning_rate`.
+
+    With ``backbone_weights`` set and ``optim.backbone_lr_scale`` != 1, the loaded ImageNet
+    layers get their own Adam at ``backbone_lr_scale`` x the learning rate (0 = frozen: their
+    weights never change; their BatchNorm statistics still follow the batches) and the rest
+    the full rate (:func:`param_groups`).
+    """
+    o = cfg.optim
+    scale = float(o.backbone_lr_scale)
+    if scale < 0:
+        raise ValueError(f"optim.backbone_lr_scale must be >= 0, got {scale}")
+
+    def adam(lr):
+        return optax.adam(lr, b1=o.b1, b2=o.b2, eps=o.eps)
+
+    lr = learning_rate(cfg)
+    if not cfg.backbone_weights or scale == 1.0:
+        return adam(lr)
+    if scale == 0.0:
+        backbone_tx = optax.set_to_zero()
+    else:
+        backbone_tx = adam((lambda step: scale * lr(step)) if callable(lr) else scale * lr)
+    return optax.multi_transform({"backbone": backbone_tx, "rest": adam(lr)},
+                                 lambda params: param_groups(cfg, params))
 
 
 def abstract(cfg, tx: optax.GradientTransformation, sharding=None) -> TrainState:
