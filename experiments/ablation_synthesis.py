@@ -39,7 +39,12 @@ def get_config(arg=None):
     c.name = f"abl_synth_{arg}"
     c.dataset_root = f"runs/abl_synth_{arg}_data"
     c.objects = (5, 8, 9, 12)
-    c.objects_per_network = "one"  # as these were measured (lmo_real.py now shares one network)
+    # The network these were measured with (issue 15; lmo_real.py has moved on since): one per
+    # object, width-16 ResNet from random weights, the official L1 mask loss, Adam 2e-3.
+    c.objects_per_network = "one"
+    c.net.encoder, c.backbone_weights, c.net.tail_stages = "resnet34", "", 4
+    c.loss.mask_loss = "l1"
+    c.optim.learning_rate = 2e-3
     c.synthetic.images = 600
     c.synthetic.test_images = 0
     c.num_steps = 700

@@ -1,5 +1,6 @@
 """LM-O from its CAD models alone, on a 2-core CPU: all 8 objects, posed in real photos.
 
+    pip install -e '.[lite0]'   # the ImageNet EfficientNet-Lite0 weights
     python -m zebrajax.train experiments/lmo_real.py --workdir runs/lmo_real \\
         synthetic.models=BOP/lmo/models
     # the real LM-O test images, with the BOP'22 default (CosyPose Mask R-CNN, pbr) detections:
@@ -8,23 +9,27 @@
     # the held-out synthetic scenes (the same synthesizer, another seed):
     python -m zebrajax.evaluate experiments/lmo_real.py --workdir runs/lmo_real
 
-No real image is used for training or for choosing any setting.  The synthesizer draws
-table-top scenes (``zebrajax.rendering.scenes``): 5-8 of the 8 LM-O objects standing on a
-textured table, seen from 500-1,300 mm at 10-85 deg elevation (the ranges of the BOP LM dataset
-card), up to 6 random textured primitives around them and 2 in front of them, point lights of
-random colour temperature, random materials, and camera effects (white balance, exposure, blur,
-noise, JPEG).  Training adds the official colour augmentation and dynamic zoom-in.  One small
-network for all 8 objects (``objects_per_network="all"``: width 16, one block per stage, 80x80
-crops, 8-bit codes, a head per object), 16,000 steps, the budget of 8 per-object networks of
-2,000 steps; the shared network won at a fifth of that budget (issue 22, benchmarks/RESULTS.md:
-mask IoU 0.76 against 0.70 on held-out synthetic scenes, no mask collapse).  The time budget
-(90 minutes of synthesis, labels and training on the 2-core VM) sets the image count and the
-steps.  ``objects_per_network=one num_steps=2000`` is the per-object recipe of issue 15.  The mask
-loss is binary cross-entropy (``loss.mask_loss="bce"``), not the official L1 on the sigmoid,
-whose gradient vanishes on an empty predicted mask: with L1 the driller's mask collapsed to empty
-by step 60 and stayed so (issue 23, ``benchmarks/mask_collapse.py``), with BCE it comes back by
-itself, so no restart guard is needed.  Poses: RANSAC/EPnP with a 2-output-cell threshold and an
-SQPnP refinement (chosen on the quick start's synthetic validation splits).
+No real image is used for training.  The synthesizer draws table-top scenes
+(``zebrajax.rendering.scenes``): 5-8 of the 8 LM-O objects standing on a textured table, seen
+from 500-1,300 mm at 10-85 deg elevation (the ranges of the BOP LM dataset card), up to 6 random
+textured primitives around them and 2 in front of them, point lights of random colour
+temperature, random materials, and camera effects (white balance, exposure, blur, noise, JPEG).
+Training adds the official colour augmentation and dynamic zoom-in.
+
+The network (issue 23, ``benchmarks/RESULTS.md``): EfficientNet-Lite0 from its ImageNet weights
+(``backbone_weights="package"``, the ``zebrajax[lite0]`` extra), the stem and stages 1-5 (the two
+widest tail stages cut: half the step time), ASPP 64, decoder 32, 80x80 crops, 8-bit codes, a head
+per object in one network for the 8 objects (``objects_per_network="all"``; it beat 8 per-object
+networks at equal budget in issue 22), Adam 1e-3 cosine for all layers, and the BCE mask loss (the
+official L1 one has a fixed point at an empty mask: ``benchmarks/mask_collapse.py``).  On the
+driller at equal CPU time (11.5 min) the ImageNet Lite0 network posed 19.8 % of the held-out
+synthetic instances against 1.2 % for the width-16 random-init network of issue 15 (coarse-bit
+error 0.10 against 0.19); the 8,000 steps are 1,000 per object, that comparison's budget.  The
+10 real images of ``../shared`` served as a small validation set in choosing the encoder and its
+learning rate.  ``net.encoder=resnet34 backbone_weights='' net.base_width=16 net.blocks=1,1,1,1
+optim.learning_rate=2e-3 num_steps=16000`` is the random-init recipe of issues 15 and 22.  Poses:
+RANSAC/EPnP with a 2-output-cell threshold and an SQPnP refinement (chosen on the quick start's
+synthetic validation splits).
 """
 
 import os
@@ -43,17 +48,20 @@ def get_config(arg=None):
     c.synthetic.test_images = 100  # held-out synthetic scenes, for the synthetic-vs-real diagnostics
     c.input_size = 80
     c.padding = 1.5  # the official padding and zoom-in (real detections are not GT boxes)
+    c.net.encoder = "efficientnet_lite0"
+    c.net.tail_stages = 2
+    c.backbone_weights = "package"
     c.net.bits = 8
     c.net.decoder_width = 32
     c.loader_cache_mb = 4096
     c.loss.masked_mean = True
     c.loss.mask_loss = "bce"  # no fixed point at an empty mask (the L1 loss has one)
-    c.optim.learning_rate = 2e-3
+    c.optim.learning_rate = 1e-3
     c.optim.schedule = "cosine"
     c.optim.warmup_steps = 50
     c.objects_per_network = "all"
-    c.num_steps = 16_000  # = 8 objects x 2,000 steps of a per-object network
-    c.checkpoint_every = 1000
+    c.num_steps = 8_000  # 1,000 steps per object
+    c.checkpoint_every = 500
     c.log_every = 100
     c.pnp.threshold = 2.0
     c.pnp.threshold_units = "output"
