@@ -75,19 +75,7 @@ def main():
         steps = _steps(os.path.join(args.runs, arm))
         print(f"| {arm} | {' '.join(ov[len(common):])} | {times[arm] / 60:.1f} | "
               f"{times[arm] / max(steps, 1):.2f} |")
-    print("\n| arm | test set | instances | ADD(-S) % | AUC ADD-S | AUC ADD(-S) | AR_MSSD | AR_MSPD "
-          "| mask IoU | bit err 1-3 | bit err all |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for arm in arms:
-        for name, sub in svp.SETS:
-            with open(os.path.join(args.runs, arm, sub, "results.json")) as f:
-                res = json.load(f)
-            m = res["mean"]
-            b3, ball = svp._mean_bits(res)
-            iou = f"{m['mask_iou']:.2f}" if m.get("mask_iou") is not None else "-"
-            print(f"| {arm} | {name} | {m['instances']} | {100 * m['add_s_recall']:.1f} | "
-                  f"{100 * m['auc_add_s']:.1f} | {100 * m['auc_add_s_or_add']:.1f} | "
-                  f"{m['ar_mssd']:.3f} | {m['ar_mspd']:.3f} | {iou} | {b3:.2f} | {ball:.2f} |")
+    svp.print_table(args.runs, arms)
     return 0
 
 

@@ -102,20 +102,25 @@ def main():
     print(f"\nbudget: {k} objects, {args.steps_per_object} steps each or {k * args.steps_per_object}"
           f" shared; train command wall time (first arm includes the synthesis and labels): "
           + ", ".join(f"{a} {t / 60:.1f} min" for a, t in times.items()))
-    print("\n| arm | test set | instances | ADD(-S) % | AUC ADD-S | AUC ADD(-S) | AR_MSPD | "
-          "mask IoU | bit err 1-3 | bit err all |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print_table(args.runs, arms)
+    return 0
+
+
+def print_table(runs: str, arms) -> None:
+    """One row per (arm, test set) of the arms' ``RUNS/ARM/eval_*/results.json`` means."""
+    print("\n| arm | test set | instances | ADD(-S) % | AUC ADD-S | AUC ADD(-S) | AR_MSSD | AR_MSPD "
+          "| mask IoU | bit err 1-3 | bit err all |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for arm in arms:
         for name, sub in SETS:
-            with open(os.path.join(args.runs, arm, sub, "results.json")) as f:
+            with open(os.path.join(runs, arm, sub, "results.json")) as f:
                 res = json.load(f)
             m = res["mean"]
             b3, ball = _mean_bits(res)
             iou = f"{m['mask_iou']:.2f}" if m.get("mask_iou") is not None else "-"
             print(f"| {arm} | {name} | {m['instances']} | {100 * m['add_s_recall']:.1f} | "
-                  f"{100 * m['auc_add_s']:.1f} | {100 * m['auc_add_s_or_add']:.1f} | {m['ar_mspd']:.3f} | "
-                  f"{iou} | {b3:.2f} | {ball:.2f} |")
-    return 0
+                  f"{100 * m['auc_add_s']:.1f} | {100 * m['auc_add_s_or_add']:.1f} | "
+                  f"{m['ar_mssd']:.3f} | {m['ar_mspd']:.3f} | {iou} | {b3:.2f} | {ball:.2f} |")
 
 
 if __name__ == "__main__":

@@ -262,9 +262,7 @@ def effnet_arrays(state_dict: dict, template, encoder: str, tail: str,
     layers = [s.layers for s in efficientnet.family(encoder).scaled_stages()]
 
     def name_of(collection, var_path):
-        top = var_path[0]
-        if top.startswith("features_") or (tail == "imagenet"
-                                           and re.fullmatch(r"final_\d+_\d+", top)):
+        if is_pretrained(var_path[0], encoder, tail):
             return interop.imagenet_effnet_name(var_path, layout, layers)
         return None
 
@@ -273,13 +271,13 @@ def effnet_arrays(state_dict: dict, template, encoder: str, tail: str,
     return out
 
 
-def is_pretrained(top: str, net_cfg) -> bool:
+def is_pretrained(top: str, encoder: str, tail: str) -> bool:
     """Whether the top-level module ``top`` of the network is one that ``backbone_weights``
     loads: ResNet-34's stem, layer1 and layer2; EfficientNet's ``features_*`` (and the
     ``final_{i}_{b}`` tail stages with ``net.tail = "imagenet"``)."""
-    if net_cfg.encoder == "resnet34":
+    if encoder == "resnet34":
         return bool(_REPLACED.fullmatch(top))
-    return top.startswith("features_") or (net_cfg.tail == "imagenet"
+    return top.startswith("features_") or (tail == "imagenet"
                                            and re.fullmatch(r"final_\d+_\d+", top) is not None)
 
 

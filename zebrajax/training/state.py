@@ -55,7 +55,8 @@ def param_groups(cfg, params) -> Any:
     """``params``' tree with each leaf labelled "backbone" (a layer that ``backbone_weights``
     loads: :func:`zebrajax.model.backbone.is_pretrained`) or "rest"."""
     return jax.tree_util.tree_map_with_path(
-        lambda path, _: "backbone" if backbone.is_pretrained(str(path[0].key), cfg.net)
+        lambda path, _: "backbone" if backbone.is_pretrained(str(path[0].key), cfg.net.encoder,
+                                                           cfg.net.tail)
         else "rest", params)
 
 
