@@ -65,6 +65,10 @@ def test_smoke_train_checkpoint_and_skip(tmp_path):
     assert int(state.step) == 4 and np.asarray(state.hist).shape == (8,)
     assert np.asarray(state.hist).sum() > 0  # the EMA histogram is in the checkpoint
     assert cfg_json["net"]["bits"] == 8 and json.dumps(data_state)
+    # Reading a workdir's config creates nothing: no best/ where validation never saved one.
+    assert checkpoint.read_config(str(wd))["net"]["bits"] == 8
+    assert checkpoint.read_config(str(wd), checkpoint.BEST) is None
+    assert not (wd / checkpoint.BEST).exists()
     # Re-running a finished object does nothing.
     again = train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)
     assert again[1]["status"] == "finished"

@@ -183,7 +183,10 @@ def saved_config(mngr: ocp.CheckpointManager) -> dict | None:
 
 
 def read_config(workdir: str, subdir: str = CHECKPOINTS) -> dict | None:
-    """The config JSON of the latest checkpoint of a workdir, without restoring arrays."""
+    """The config JSON of the latest checkpoint of a workdir, without restoring arrays (None
+    where the workdir has no such checkpoint folder; nothing is created)."""
+    if not os.path.isdir(os.path.join(workdir, subdir)):
+        return None
     mngr = manager(workdir, subdir=subdir)
     try:
         step = mngr.latest_step()
