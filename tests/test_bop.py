@@ -81,8 +81,6 @@ def test_continuous_symmetry_closed_form():
     syms = bop.symmetry_transforms(info, 0.01)
     n = math.ceil(math.pi / 0.01)
     assert n == 315 and len(syms) == n
-    toolkit = bop.symmetry_transforms(info, 0.01, include_identity_step=False)
-    assert len(toolkit) == n - 1
     for k, s in enumerate(syms):
         a = 2 * math.pi * k / n
         Rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])

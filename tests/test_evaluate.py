@@ -14,18 +14,22 @@ from zebrajax.evaluation import detections
 from zebrajax.evaluation import report
 from zebrajax.evaluation import scoring
 from zebrajax.surface import codes as codes_lib
+from tests.test_bop_toolkit import toolkit_ar_on_csv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def test_real_lmo_geometry_with_ground_truth_codes(lmo_root, tmp_path):
+def test_real_lmo_geometry_with_ground_truth_codes(lmo_root, tmp_path, bop_toolkit):
     """With ground-truth code maps in place of the network, every BOP19 target of the 10 real
     LM-O images (77; 79 instances have visib_fract > 0.1) passes ADD(-S) (real cameras, real
-    meshes)."""
+    meshes); the BOP toolkit's own steps on the CSV give our AR_MSSD / AR_MSPD."""
     data = tmp_path / "lmo"
     shutil.copytree(lmo_root, data)
+    files = sorted(p.relative_to(data) for p in data.rglob("*"))
+    assert not list(data.rglob("mask_visib"))  # the subset has no masks: they get rendered
     cfg = config.load(str(ROOT / "experiments" / "lmo.py"), [f"dataset_root={data}"])
     res = report.run(cfg, str(tmp_path / "run"), codes_from_labels=True, progress=False)
+    assert sorted(p.relative_to(data) for p in data.rglob("*")) == files  # nothing written there
     assert res["targets"] == "bop19" and res["mean"]["instances"] == 77
     assert res["mean"]["bop19"]["targets"] == 77 and res["mean"]["bop19"]["ar_mssd"] > 0.99
     for obj, v in res["objects"].items():
@@ -37,6 +41,21 @@ def test_real_lmo_geometry_with_ground_truth_codes(lmo_root, tmp_path):
     csv = (out / "zebrajax_lmo-test.csv").read_text().splitlines()
     assert csv[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(csv) == 1 + 77
     assert list((out / "pictures").glob("*_pose.png"))
+    want = toolkit_ar_on_csv(bop_toolkit, str(data), str(out / "zebrajax_lmo-test.csv"),
+                             cfg.objects)
+    b19 = res["mean"]["bop19"]
+    assert want["targets"] == b19["targets"] == 77 and b19["pooling"] == "bop19"
+    assert abs(b19["ar_mssd"] - want["ar_mssd"]) <= 1e-9
+    assert abs(b19["ar_mspd"] - want["ar_mspd"]) <= 1e-9
+    # A truncated test image, then a missing one: errors that name the file (labels are done).
+    rgb = data / "test" / "000002" / "rgb" / "000003.png"
+    whole = rgb.read_bytes()
+    rgb.write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(ValueError, match=r"000003\.png: truncated PNG"):
+        report.run(cfg, str(tmp_path / "run"), codes_from_labels=True, progress=False)
+    rgb.unlink()
+    with pytest.raises(FileNotFoundError, match=r"000002/rgb/000003"):
+        report.run(cfg, str(tmp_path / "run"), codes_from_labels=True, progress=False)
 
 
 def test_detection_formats(lmo_root):
@@ -89,7 +108,7 @@ def test_network_path_end_to_end(tmp_path):
     assert mask.shape == (2, 16, 16) and codes.shape == (2, 16, 16, 8)
     res = report.run(cfg, str(tmp_path / "run"), progress=False)
     v = res["objects"]["1"]
-    assert v["instances"] > 0 and 0 <= v["add_s_recall"] <= 1
+    _check_against_files(tmp_path / "data", tmp_path / "run" / "eval_test", res)
     assert v["per_bit_error"] is not None and len(v["per_bit_error"]) == 8
     assert 0 <= v["mask_iou"] <= 1 and res["mean"]["mask_iou"] == v["mask_iou"]
     out = tmp_path / "run" / "eval_test"
@@ -100,7 +119,6 @@ def test_network_path_end_to_end(tmp_path):
         scene, im, *_, time = line.split(",")
         times.setdefault((scene, im), set()).add(time)
     assert all(len(v) == 1 for v in times.values())  # one time per image (the BOP toolkit's rule)
-    assert res["mean"]["bop19"]["targets"] == res["mean"]["instances"]
     # The same test images as 16-bit grayscale PNGs (T-LESS / ITODD-like): every stage works.
     import cv2
 
@@ -112,6 +130,42 @@ def test_network_path_end_to_end(tmp_path):
     assert res16["mean"]["instances"] == res["mean"]["instances"]
     assert (tmp_path / "eval16" / "results.json").is_file()
     assert list((out / "pictures").glob("*_bits.png"))
+
+
+def _check_against_files(root, out, res):
+    """The result of obj 1 recomputed from the files alone: the instances above visib_fract 0.1
+    counted in scene_gt_info.json, and each CSV pose's ADD to the ground truth of scene_gt.json
+    by brute force; the recall as the fraction of instances some estimate of their image poses
+    within 0.1 d (one instance of the object per image here, so no matching rule is involved)."""
+    from zebrajax.evaluation import metrics
+    from zebrajax.formats import bop
+    from zebrajax.surface import meshes
+
+    gts = {}
+    for sdir in sorted(p for p in (root / "test").iterdir() if p.is_dir()):
+        scene_gt = bop.load_scene_gt(sdir / "scene_gt.json")
+        info = bop.load_scene_gt_info(sdir / "scene_gt_info.json")
+        for im, lst in scene_gt.items():
+            for g_id, g in enumerate(lst):
+                if g.obj_id == 1 and info[im][g_id].visib_fract > 0.1:
+                    gts.setdefault((int(sdir.name), im), []).append(g)
+    assert max(len(x) for x in gts.values()) == 1  # (the recall below needs it)
+    v = res["objects"]["1"]
+    assert v["instances"] == len(gts) == res["mean"]["bop19"]["targets"] > 0
+    assert res["mean"]["bop19"]["pooling"] == "instances"
+    pts = meshes.load_mesh(bop.model_path(root / "models", 1)).vertices
+    d = bop.load_models_info(root / "models" / "models_info.json")[1].diameter
+    (csv,) = out.glob("zebrajax_*-test.csv")
+    rows = [r for r in metrics.read_bop_csv(csv) if r["obj_id"] == 1]
+    hits = set()
+    for r in rows:
+        g = gts[(r["scene_id"], r["im_id"])][0]
+        e = np.linalg.norm((pts @ r["R"].T + r["t"]) - (pts @ g.R.T + g.t), axis=1).mean()
+        if e < 0.1 * d:
+            hits.add((r["scene_id"], r["im_id"]))
+    assert v["add_s_recall"] == len(hits) / len(gts)
+    inst = json.loads((out / "instances_obj000001.json").read_text())
+    assert sum(r["ok"] for r in inst) == len(rows)
 
 
 def test_pred_codes_decodes_bits_and_radix_digits():

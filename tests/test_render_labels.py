@@ -70,12 +70,17 @@ def test_masks_rendered_where_missing(dataset, tmp_path):
     shutil.rmtree(scene / "mask")
     shutil.rmtree(scene / "mask_visib")
     labels_lib.run(str(root), "train_pbr", out_dir=str(tmp_path / "codes"), progress=False)
+    checked = 0
     for p in sorted((dataset / "train_pbr" / "000000" / "mask_visib").glob("*.png")):
         new = bop.load_mask(scene / "mask_visib" / p.name)
         old = bop.load_mask(p)
         # Re-rendered in the BOP convention, the synthetic ones in OpenCV's: half a pixel apart.
         if old.sum() > 200:
             assert (new & old).sum() / (new | old).sum() > 0.85
+            checked += 1
+        else:  # small ones: apart by about half their outline (<= 4 sqrt(area) px)
+            assert abs(int(new.sum()) - int(old.sum())) <= 4 * np.sqrt(old.sum()) + 4
+    assert checked >= 1
 
 
 def test_errors(dataset, tmp_path):

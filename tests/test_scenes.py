@@ -88,6 +88,52 @@ def test_camera_effects_are_seeded_and_change_the_image():
     assert not np.array_equal(a, img)
 
 
+def _blob(shift=(0.0, 0.0)):
+    """A Gaussian spot (sigma 4 px) on grey, its centre at (40.3, 30.6) + shift (x, y)."""
+    yy, xx = np.mgrid[0:64, 0:80].astype(np.float64)
+    cx, cy = 40.3 + shift[0], 30.6 + shift[1]
+    return 60.0 + 150.0 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * 4.0 ** 2))
+
+
+def _centroid(img):
+    """Intensity-weighted centroid (x, y) of what lies above the median (the background)."""
+    v = img.astype(np.float64).mean(-1) if img.ndim == 3 else img.astype(np.float64)
+    w = np.clip(v - np.median(v) - 0.2 * (v.max() - np.median(v)), 0, None)
+    yy, xx = np.mgrid[0:v.shape[0], 0:v.shape[1]]
+    return np.array([(w * xx).sum(), (w * yy).sum()]) / w.sum()
+
+
+@pytest.mark.parametrize("k", photo.MOTION_BLUR_SIZES)
+def test_motion_blur_keeps_the_centroid(k):
+    """Convolution moves an image's centroid by its kernel's centroid offset from the anchor: 0
+    for the centred odd kernels at every angle (closed form: the blurred spot's centroid)."""
+    img = _blob().astype(np.float32)
+    c0 = _centroid(img - 60.0)
+    for angle in range(0, 180, 15):
+        out = photo.motion_blur(img - 60.0, k, float(angle))
+        yy, xx = np.mgrid[0:64, 0:80]
+        w0, w1 = img - 60.0, out
+        m0 = np.array([(w0 * xx).sum(), (w0 * yy).sum()]) / w0.sum()
+        m1 = np.array([(w1 * xx).sum(), (w1 * yy).sum()]) / w1.sum()
+        np.testing.assert_allclose(m1, m0, atol=1e-3)  # the first moment, exactly
+        assert np.abs(_centroid(out) - c0).max() < 0.05
+    with pytest.raises(ValueError, match="odd"):
+        photo.motion_blur(img, 4, 0.0)
+
+
+def test_camera_effects_keep_geometry():
+    """Every camera effect (gains, exposure, gamma, defocus, motion blur, noise, JPEG) over 60
+    seeds leaves a spot where it was: centroid within 0.15 px (an even blur kernel moves it
+    0.5-0.86 px), while a spot shifted by 0.5 px is told apart."""
+    img = np.repeat(_blob()[..., None], 3, 2).astype(np.uint8)
+    c0 = _centroid(img)
+    assert np.abs(_centroid(np.repeat(_blob((0.5, 0.0))[..., None], 3, 2).astype(np.uint8))
+                  - c0)[0] > 0.4
+    shifts = [np.abs(_centroid(photo.camera_effects(np.random.default_rng(s), img)) - c0).max()
+              for s in range(60)]
+    assert max(shifts) < 0.15, max(shifts)
+
+
 def test_props_occlude_the_objects_they_cover():
     """The visible mask with a prop in front equals the object's own mask minus the pixels where
     the prop, rendered alone, is nearer (an independent pair of renders)."""
@@ -117,16 +163,31 @@ def test_table_scenes_write_consistent_annotations(tmp_path):
     scene = tmp_path / "train_pbr" / "000000"
     infos = bop.load_scene_gt_info(scene / "scene_gt_info.json")
     cams = bop.load_scene_camera(scene / "scene_camera.json")
+    gts = bop.load_scene_gt(scene / "scene_gt.json")
     assert len(infos) == 4
     covered = 0
-    for im_id, insts in infos.items():
-        depth = bop.load_depth(scene / "depth" / f"{im_id:06d}.png", cams[im_id].depth_scale)
-        assert (depth > 0).mean() > 0.3  # the table fills much of the image
-        for gt_id, i in enumerate(insts):
-            m = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, False))
-            mv = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, True))
-            assert not (mv & ~m).any() and i.px_count_visib == mv.sum()
-            covered += int((m & ~mv).sum())
+    with renderer.Renderer(320, 240) as r:  # each object alone: the independent computation
+        for o in (1, 2, 3):
+            r.add_color_model(o, demo.demo_mesh(o).vertices, demo.demo_mesh(o).faces)
+        for im_id, insts in infos.items():
+            depth = bop.load_depth(scene / "depth" / f"{im_id:06d}.png", cams[im_id].depth_scale)
+            assert (depth > 0).mean() > 0.3  # the table fills much of the image
+            for gt_id, i in enumerate(insts):
+                g = gts[im_id][gt_id]
+                m = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, False))
+                mv = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, True))
+                _, own = r.render_rgb([g.obj_id], [renderer.pose_matrix(g.R, g.t)],
+                                      cams[im_id].K)
+                # Visible: its own surface is the scene's front one, within the annotator's
+                # 2 mm (an object standing on the table touches it); slack for surfaces of two
+                # objects within 2 mm, which the annotator orders strictly.
+                expected = (own > 0) & (own <= depth + 2.0 + cams[im_id].depth_scale)
+                assert (m ^ (own > 0)).sum() <= 2
+                assert (mv & ~expected).sum() <= 2
+                assert (expected & ~mv).sum() <= 0.01 * max(int(expected.sum()), 1) + 2
+                assert abs(i.px_count_visib - int(expected.sum())) <= (
+                    0.01 * max(int(expected.sum()), 1) + 2)
+                covered += int((m & ~mv).sum())
     assert covered > 0  # something (objects, distractors, occluders) hides some object
 
 

@@ -83,6 +83,41 @@ def test_writes_a_complete_bop_split(synth):
     assert record["seed"] == 3 and record["pixel_center"] == "opencv"
 
 
+def test_visible_masks_agree_with_an_independent_render(synth):
+    """Each mask against a second computation: the object rendered alone by the colour renderer
+    (another GL path than the annotator), visible where its own depth is the scene's depth image
+    (to the PNG's 0.1 mm quantum); px_count_visib against that count."""
+    from zebrajax.rendering import renderer
+    from zebrajax.surface import meshes
+
+    infos_m = bop.load_models_info(synth / "models" / "models_info.json")
+    checked = 0
+    with renderer.Renderer(320, 240) as r:
+        for o in infos_m:
+            m = meshes.load_mesh(bop.model_path(synth / "models", o))
+            r.add_color_model(o, m.vertices, m.faces)
+        for scene_id in (0, 1):
+            scene = synth / "train_pbr" / f"{scene_id:06d}"
+            gts = bop.load_scene_gt(scene / "scene_gt.json")
+            cams = bop.load_scene_camera(scene / "scene_camera.json")
+            infos = bop.load_scene_gt_info(scene / "scene_gt_info.json")
+            for im_id, insts in gts.items():
+                depth = bop.load_depth(scene / "depth" / f"{im_id:06d}.png",
+                                       cams[im_id].depth_scale)
+                for gt_id, g in enumerate(insts):
+                    _, own = r.render_rgb([g.obj_id], [renderer.pose_matrix(g.R, g.t)],
+                                          cams[im_id].K)
+                    expected = (own > 0) & (own <= depth + cams[im_id].depth_scale)
+                    m = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, False))
+                    mv = bop.load_mask(bop.mask_path(str(scene), im_id, gt_id, True))
+                    n = infos[im_id][gt_id].px_count_visib
+                    # (two surfaces within a depth quantum may fall either way: 2 px of slack)
+                    assert (m ^ (own > 0)).sum() <= 2
+                    assert (mv ^ expected).sum() <= 2 and abs(n - int(expected.sum())) <= 2
+                    checked += n > 0
+    assert checked >= 10
+
+
 def test_scenes_have_occlusions(synth):
     fracs = [i.visib_fract for s in (0, 1) for insts in bop.load_scene_gt_info(
         synth / "train_pbr" / f"{s:06d}" / "scene_gt_info.json").values() for i in insts]

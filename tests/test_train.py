@@ -304,3 +304,23 @@ def test_multi_object_network_trains_validates_and_loads_like_per_object_ones(tm
     routed = predict.load(str(tmp_path / "per"))
     assert routed.objects == (1, 2) and routed.select(2).head is None
     assert routed.select(2).checkpoint["workdir"] == str(tmp_path / "per" / "obj_000002")
+
+
+def test_local_inputs_are_checked_before_any_download(tmp_path, capsys, monkeypatch):
+    """train experiments/lmo.py with a missing dataset_root: the error names the folder, not
+    the ImageNet weights it would have downloaded first (the download is made to fail)."""
+    from zebrajax.model import weights
+
+    def no_download(*a, **k):
+        raise AssertionError("weights resolved before the local inputs were checked")
+
+    monkeypatch.setattr(weights, "resolve", no_download)
+    missing = tmp_path / "no_such_lmo"
+    rc = train.main([str(ROOT / "experiments" / "lmo.py"), f"dataset_root={missing}",
+                     "--workdir", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.strip() == f"error: dataset_root not found: {missing}"
+    (missing / "models").mkdir(parents=True)
+    rc = train.main([str(ROOT / "experiments" / "lmo.py"), f"dataset_root={missing}",
+                     "--workdir", str(tmp_path / "run")])
+    assert rc == 1 and "training split not found" in capsys.readouterr().err

@@ -22,6 +22,7 @@ import ml_collections
 
 
 OBJECTS_PER_NETWORK = ("one", "all")  # the values of objects_per_network
+ADD_S_OBJECTS = ("paper", "models_info")  # the values of add_s_objects
 OBJECT_SAMPLING = ("balanced", "proportional")  # the values of object_sampling
 
 
@@ -52,6 +53,11 @@ def base() -> ml_collections.ConfigDict:
     c.min_visib_fract = 0.2  # training samples need visib_fract > this
     c.test_split = "test"
     c.test_min_visib_fract = 0.1
+    # Which objects ADD(-S) scores with ADD-S: "paper" (the ZebraPose paper's lists,
+    # zebrajax.formats.bop.DATASETS[...].symmetric_obj_ids; compare with published numbers) or
+    # "models_info" (every object with symmetries in models_eval/models_info.json: the choice
+    # that matches symmetry_aware_labels, which trains such objects on canonical poses).
+    c.add_s_objects = "paper"
     # Validation during training: every val_every steps the current network is scored (ADD(-S)
     # recall, GT boxes) on up to val_max_images images of val_split, and the best one is kept in
     # {workdir}/obj_XXXXXX/best (zebrajax.predict.load(..., which="best")).
@@ -337,6 +343,9 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
         raise ValueError("objects must list at least one obj id")
     if len(set(int(o) for o in cfg.objects)) != len(cfg.objects):
         raise ValueError(f"objects lists an obj id twice: {tuple(cfg.objects)}")
+    if cfg.get("add_s_objects", "paper") not in ADD_S_OBJECTS:
+        raise ValueError(f"add_s_objects must be one of {ADD_S_OBJECTS}, got "
+                         f"{cfg.add_s_objects!r}")
     if cfg.objects_per_network not in OBJECTS_PER_NETWORK:
         raise ValueError(f"objects_per_network must be one of {OBJECTS_PER_NETWORK}, got "
                          f"{cfg.objects_per_network!r}")
@@ -357,3 +366,16 @@ def data_seed(cfg) -> int:
 
 def batch_size(cfg) -> int:
     return int(sum(cfg.split_batch))
+
+
+# What the command-line tools report as one "error: ..." line (exit status 2) instead of a
+# traceback: a bad value, a missing or existing file, a missing optional package.
+USER_ERRORS = (KeyError, ValueError, FileNotFoundError, FileExistsError, ImportError)
+
+
+def cli_error(e: BaseException, code: int = 2) -> int:
+    """Print a user error as one ``error: ...`` line on stderr; returns the exit status."""
+    msg = e.args[0] if isinstance(e, KeyError) and e.args else e
+    print(f"error: {msg}", file=sys.stderr)
+    return code
+

@@ -171,9 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_intermixed_args(argv)
     try:
         summary = convert(args.from_pytorch, args.out, args.obj_id, args.codes, args.overrides)
-    except (ValueError, KeyError, FileNotFoundError, FileExistsError, ImportError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
+    except config_lib.USER_ERRORS as e:
+        return config_lib.cli_error(e, 1)
     print(json.dumps(summary, indent=1))
     return 0
 

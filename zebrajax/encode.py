@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from zebrajax import config
 from zebrajax.surface import encoding
 from zebrajax.surface.folder import encode_folder, find_models
 
@@ -40,9 +41,8 @@ def main(argv: list[str] | None = None) -> int:
                     raise ValueError(f"{args.models}: no model for obj ids {unknown}")
                 models = {k: v for k, v in models.items() if k in wanted}
         rows = encode_folder(models, args.out, args.bits, args.seed, args.force, args.demo)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except config.USER_ERRORS as e:
+        return config.cli_error(e)
     for r in rows:
         if r["status"] == "encoded":
             print(

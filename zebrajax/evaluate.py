@@ -43,16 +43,14 @@ def main(argv: list[str] | None = None) -> int:
         result = report.run(cfg, args.workdir, args.detections, args.solver, args.codes_from_labels,
                      args.ignore_bits, args.out, labels=not args.no_labels,
                      checkpoint=args.checkpoint, targets=args.targets)
-    except (KeyError, ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except config_lib.USER_ERRORS as e:
+        return config_lib.cli_error(e)
     print(report.format_table(result))
     by_visib = ", ".join(f"{k}: {100 * r:.1f} % of {n}"
                          for k, (r, n) in result["mean"]["recall_by_visib"].items())
     print(f"ADD(-S) recall by visib_fract (all instances): {by_visib}")
     b19 = result["mean"]["bop19"]
-    print(f"BOP19 scores as the BOP toolkit pools them ({b19['targets']} targets): AR_MSSD "
-          f"{b19['ar_mssd']:.3f}, AR_MSPD {b19['ar_mspd']:.3f}")
+    print(f"AR_MSSD {b19['ar_mssd']:.3f}, AR_MSPD {b19['ar_mspd']:.3f}, {b19['label']}")
     print(f"mean ADD(-S) recall: {100 * result['mean']['add_s_recall']:.1f} % "
           f"({result['mean']['instances']} instances, targets {result['targets']}, "
           f"{result['solver']})")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from zebrajax import config
 from zebrajax.rendering.labels import run
 
 
@@ -34,9 +35,8 @@ def main(argv: list[str] | None = None) -> int:
         stats = run(args.dataset_root, args.split, args.codes, args.out, ids(args.objects),
                     ids(args.scenes), args.workers, args.backend,
                     symmetry_aware=args.symmetry_aware)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except config.USER_ERRORS as e:
+        return config.cli_error(e)
     print(f"{stats['images']} images: {stats['images'] - stats['skipped']} rendered, "
           f"{stats['skipped']} already done, {stats['files']} files written")
     return 0

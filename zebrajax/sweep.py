@@ -292,9 +292,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run(args.config, workdir, args.config_arg, args.overrides, solvers, bits_used,
                      args.detections, train=not args.no_train)
-    except (KeyError, ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except config_lib.USER_ERRORS as e:
+        return config_lib.cli_error(e)
     print(tables(result))
     print(f"results: {workdir}/results.md, results.csv, bits_used.png, bit_errors.png")
     return 0

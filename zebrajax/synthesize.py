@@ -69,9 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = SynthConfig(**fields)
         stats = synthesize(cfg, args.out, args.images, args.split, args.seed, objects,
                            args.backend)
-    except (ValueError, KeyError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except config.USER_ERRORS as e:
+        return config.cli_error(e)
     print(f"{stats['images']} images in {os.path.join(args.out, args.split)}: "
           f"{stats['images'] - stats['skipped']} rendered, {stats['skipped']} already there")
     return 0

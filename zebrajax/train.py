@@ -45,16 +45,14 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_intermixed_args(argv)  # options may come before or after the overrides
     try:
         cfg = config_lib.load(args.config, args.overrides, args.config_arg)
-    except (KeyError, ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except config_lib.USER_ERRORS as e:
+        return config_lib.cli_error(e)
     workdir = args.workdir or os.path.join("runs", os.path.splitext(os.path.basename(args.config))[0])
     try:
         allowed = tuple(k.strip() for k in args.allow_config_change.split(",") if k.strip())
         results = train_and_evaluate(cfg, workdir, allow_config_change=allowed)
-    except (loop.TrainingDiverged, FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
+    except (loop.TrainingDiverged, *config_lib.USER_ERRORS) as e:
+        return config_lib.cli_error(e, 1)
     print(json.dumps({"workdir": workdir, "objects": results}, indent=1))
     return 0
 

@@ -45,6 +45,30 @@ def synthesize_if_asked(cfg, progress: bool = True) -> None:
             synthesis.synthesize(s, cfg.dataset_root, n, split=split, seed=seed, progress=progress)
 
 
+def check_inputs(cfg) -> None:
+    """The local inputs training reads, checked before any download or long work, so the first
+    error names the real problem: the dataset folder, its models (or synthetic.models) and the
+    training splits that nothing will synthesize."""
+    s = synthesis.SynthConfig.from_config(cfg)
+    if s.images > 0 or s.test_images > 0 or s.val_images > 0:
+        if not s.demo and s.models and not os.path.isdir(s.models):
+            raise FileNotFoundError(f"synthetic.models: BOP models folder not found: {s.models}")
+        return  # the dataset folder is written by the synthesizer
+    root = cfg.dataset_root
+    if not root:
+        raise ValueError("dataset_root is empty: set dataset_root=<BOP dataset folder>")
+    if not os.path.isdir(root):
+        raise FileNotFoundError(f"dataset_root not found: {root}")
+    models_dir = os.path.join(root, "models")
+    if cfg.prepare_labels and not os.path.isdir(models_dir):
+        raise FileNotFoundError(f"expected BOP models folder not found: {models_dir}")
+    for split, n in zip(cfg.train_splits, cfg.split_batch):
+        if n > 0 and not os.path.isdir(os.path.join(root, split)):
+            raise FileNotFoundError(f"training split not found: {os.path.join(root, split)} "
+                                    f"(train_splits {tuple(cfg.train_splits)}, split_batch "
+                                    f"{tuple(cfg.split_batch)}: a split with batch 0 is not read)")
+
+
 def prepare(cfg, progress: bool = True) -> None:
     """Synthesize (if configured), encode every object, render the training splits' labels."""
     synthesize_if_asked(cfg, progress)

@@ -46,7 +46,8 @@ def load_detections_checked(path: str, warn: bool = True):
         for i, d in enumerate(raw):
             try:
                 key = (int(d["scene_id"]), int(d["image_id"]))
-                out.setdefault(key, []).append(_entry(d["category_id"], d["bbox"], d["score"]))
+                e = _entry(d["category_id"], d["bbox"], d["score"])
+                out.setdefault(key, []).append(e)
             except (KeyError, TypeError, ValueError) as e:
                 skip(i, e if not isinstance(e, KeyError) else f"missing field {e}")
     elif isinstance(raw, dict):
@@ -61,8 +62,8 @@ def load_detections_checked(path: str, warn: bool = True):
                 continue
             for j, d in enumerate(dets):
                 try:
-                    out.setdefault((scene, im), []).append(
-                        _entry(d["obj_id"], d["bbox_est"], d["score"]))
+                    e = _entry(d["obj_id"], d["bbox_est"], d["score"])
+                    out.setdefault((scene, im), []).append(e)
                 except (KeyError, TypeError, ValueError) as e:
                     skip(f"{k!r}[{j}]", e if not isinstance(e, KeyError) else f"missing field {e}")
     else:

@@ -17,6 +17,9 @@ predicted bit planes beside the ground truth, the per-bit error histogram.
 
 ``--codes-from-labels`` replaces the network by the prerendered ground-truth code maps and
 visible masks (rendered on demand): the check of data and geometry to run before training.
+
+The dataset is only read: what evaluation derives from it (masks it lacks, ground-truth code
+maps, the encodings of ``--codes-from-labels``) goes under the output folder.
 """
 
 from __future__ import annotations
@@ -24,11 +27,11 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 
 import numpy as np
 
 from zebrajax import config
-from zebrajax.data import prepare
 from zebrajax.evaluation import detections, metrics, pictures, scoring
 from zebrajax.evaluation import targets as targets_lib
 from zebrajax.formats import bop
@@ -60,17 +63,22 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     dets, skipped = (detections.load_detections_checked(detections_path) if detections_path
                      else (None, []))
     chosen = targets_lib.load(targets, cfg.dataset_root, split)
-    labels_dir = None
-    if codes_from_labels:  # ground-truth code maps (and masks where missing)
+    # Derived labels (masks the dataset lacks, ground-truth code maps) go under out_dir: the
+    # dataset is read, never written.
+    masks_dir = os.path.join(out_dir, f"{split}_masks")
+    labels_dir = os.path.join(out_dir, f"{split}_codes" + (
+        "_sym" if cfg.symmetry_aware_labels else ""))
+    if codes_from_labels:  # ground-truth code maps, encoded as training would encode them
         models = folder.find_models(os.path.join(cfg.dataset_root, "models"))
-        folder.encode_folder({o: models[o] for o in cfg.objects}, prepare.codes_dir(cfg),
+        codes = os.path.join(out_dir, "codes")
+        folder.encode_folder({o: models[o] for o in cfg.objects}, codes,
                              bits=cfg.net.bits, seed=config.data_seed(cfg), progress=progress)
-        labels_lib.run(cfg.dataset_root, split, prepare.codes_dir(cfg),
-                       prepare.labels_dir(cfg, split), objects=set(cfg.objects), progress=progress,
-                       symmetry_aware=cfg.symmetry_aware_labels)
+        labels_lib.run(cfg.dataset_root, split, codes, labels_dir,
+                       objects=set(cfg.objects), progress=progress,
+                       symmetry_aware=cfg.symmetry_aware_labels, masks_dir=masks_dir)
     elif labels:
         # Ground truth in the trained models' own codes, kept with the results (the dataset may
-        # hold other encodings, or be read-only apart from its masks).
+        # hold other encodings).
         codes = os.path.join(out_dir, "codes")
         os.makedirs(codes, exist_ok=True)
         for obj_id in cfg.objects:
@@ -80,11 +88,12 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
                 continue  # named by the predictor's load below
             if os.path.isfile(src):
                 shutil.copyfile(src, os.path.join(codes, f"obj_{obj_id:06d}.npz"))
-        labels_dir = os.path.join(out_dir, f"{split}_codes" + (
-            "_sym" if cfg.symmetry_aware_labels else ""))
         labels_lib.run(cfg.dataset_root, split, codes, labels_dir, objects=set(cfg.objects),
-                       progress=progress, symmetry_aware=cfg.symmetry_aware_labels)
-    per_obj, rows, image_times, pooled_rows = {}, [], [], []
+                       progress=progress, symmetry_aware=cfg.symmetry_aware_labels,
+                       masks_dir=masks_dir)
+    else:
+        labels_dir = None
+    per_obj, rows, image_times, items = {}, [], [], []
     nets = {}  # network workdir -> its loaded predictor (a multi-object network restored once)
     for obj_id in cfg.objects:
         pred = None
@@ -95,20 +104,26 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
             pred = nets[wd].select(int(obj_id))
         r = scoring.evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver_cfg, codes_from_labels,
                             ignore_bits, progress=progress, labels_dir=labels_dir,
-                            targets=chosen)
+                            targets=chosen, masks_dir=masks_dir,
+                            codes_dir=codes if codes_from_labels else None)
         if pred is not None:
             r["summary"]["checkpoint"] = {k: pred.checkpoint[k] for k in ("which", "step")}
         per_obj[str(obj_id)] = r["summary"]
         rows += r["bop_rows"]
         image_times += r["image_times"]
-        pooled_rows.append((r["instances"], r["summary"]["diameter_mm"]))
+        items += r["items"]
         with open(os.path.join(out_dir, f"instances_obj{int(obj_id):06d}.json"), "w") as f:
             json.dump(r["instances"], f, indent=1)
     keys = ("add_s_recall", "auc_add_s", "auc_add_s_or_add", "ar_mssd", "ar_mspd")
     mean = {k: float(np.nanmean([v[k] for v in per_obj.values()])) for k in keys}
     mean["instances"] = int(sum(v["instances"] for v in per_obj.values()))
     # The BOP toolkit's scores: recall pooled over all targets (mean over objects above).
-    mean["bop19"] = scoring.bop19_ar(pooled_rows)
+    mean["bop19"] = bop19_pooled(items, chosen, cfg.objects)
+    fallback = [o for o, v in per_obj.items() if v["eval_models"] != "models_eval"]
+    if fallback:
+        print(f"warning: {cfg.dataset_root}/models_eval/ lacks objects {', '.join(fallback)}: "
+              "their MSSD / MSPD use models/ (vertices, diameter, symmetries), not the BOP "
+              "toolkit's models_eval/; AR may differ from the toolkit's", file=sys.stderr)
     pooled: dict = {}  # recall by visibility over every instance of every object
     for v in per_obj.values():
         for k, (rec, n) in v["recall_by_visib"].items():
@@ -118,6 +133,16 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     ious = [v["mask_iou"] for v in per_obj.values() if v["mask_iou"] is not None]
     mean["mask_iou"] = float(np.mean(ious)) if ious else None
     ds = bop.DATASETS.get(cfg.dataset)
+    add_s_objects = cfg.get("add_s_objects", "paper")
+    add_s_label = ("models_info (every object with symmetries in models_eval/models_info.json)"
+                   if add_s_objects == "models_info" else
+                   "ZebraPose paper (zebrajax.formats.bop.DATASETS[...].symmetric_obj_ids)")
+    if cfg.symmetry_aware_labels and add_s_objects == "paper":
+        canon = [o for o in per_obj if labels_symmetric(cfg, int(o)) and not per_obj[o]["symmetric"]]
+        if canon:
+            print(f"warning: objects {', '.join(canon)} were trained on canonical poses "
+                  "(symmetry_aware_labels) but ADD(-S) scores them with plain ADD (the paper's "
+                  "list); add_s_objects=models_info scores them with ADD-S", file=sys.stderr)
     result = {"dataset": cfg.dataset, "split": split, "solver": solver_cfg.solver,
               "pnp": {"threshold": solver_cfg.threshold,
                       "threshold_units": solver_cfg.threshold_units,
@@ -126,8 +151,9 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
               "detections_skipped": len(skipped), "detections_skipped_first": skipped[:20],
               "codes_from_labels": codes_from_labels, "ignore_bits": ignore_bits,
               "targets": chosen.name,
-              "symmetric_obj_ids": list(ds.symmetric_obj_ids) if ds else [],
-              "symmetric_list": "ZebraPose paper (zebrajax.formats.bop.DATASETS[...].symmetric_obj_ids)",
+              # the objects ADD(-S) scored with ADD-S (cfg.add_s_objects)
+              "symmetric_obj_ids": sorted(int(o) for o, v in per_obj.items() if v["symmetric"]),
+              "symmetric_list": add_s_label,
               "mean": mean, "objects": per_obj}
     with open(os.path.join(out_dir, "results.json"), "w") as f:
         json.dump(result, f, indent=1)
@@ -135,7 +161,10 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         f.write("obj_id,instances," + ",".join(keys) + ",failed\n")
         for o, v in per_obj.items():
             f.write(f"{o},{v['instances']}," + ",".join(f"{v[k]:.4f}" for k in keys) + f",{v['failed']}\n")
-        f.write("mean," + str(mean["instances"]) + "," + ",".join(f"{mean[k]:.4f}" for k in keys) + ",\n")
+        f.write("mean_over_objects," + str(mean["instances"]) + "," + ",".join(f"{mean[k]:.4f}" for k in keys) + ",\n")
+        b19 = mean["bop19"]
+        f.write(f"pooled_{b19['pooling']},{b19['targets']},,,,{b19['ar_mssd']:.4f},"
+                f"{b19['ar_mspd']:.4f},\n")
     metrics.write_bop_csv(os.path.join(out_dir, f"{METHOD}_{cfg.dataset}-{split}.csv"),
                           scoring.per_image_times(rows, image_times))
     rates = [v["per_bit_error"] for v in per_obj.values() if v["per_bit_error"]]
@@ -143,6 +172,34 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         pictures.write_png(os.path.join(out_dir, "pictures", "per_bit_error.png"),
                    pictures.histogram_picture(np.mean(np.array(rates), 0)))
     return result
+
+
+def labels_symmetric(cfg, obj_id: int) -> bool:
+    """Whether ``models/models_info.json`` lists symmetries for the object (what
+    symmetry-aware labels canonicalise)."""
+    info = bop.load_models_info(os.path.join(cfg.dataset_root, "models", "models_info.json"))
+    return obj_id in info and info[obj_id].is_symmetric
+
+
+def bop19_pooled(items: list, chosen: targets_lib.Targets, objects) -> dict:
+    """AR_MSSD / AR_MSPD pooled over targets, and which pooling it is: ``pooling`` "bop19" (a
+    BOP targets file: the denominator is every target it lists, as the toolkit counts them,
+    objects this config does not evaluate included) or "instances" (``--targets all`` or a
+    keyframe list: the scored instances; not the toolkit's denominator)."""
+    if chosen.counts is None:
+        out = scoring.bop19_ar(items)
+        return {**out, "pooling": "instances", "targets_file": None, "targets_not_evaluated": 0,
+                "label": f"pooled over the {out['targets']} scored instances (targets "
+                         f"{chosen.name}: not a BOP targets file, so not the toolkit's count)"}
+    n = sum(chosen.counts.values())
+    others = sum(c for (_, _, o), c in chosen.counts.items() if o not in set(map(int, objects)))
+    out = scoring.bop19_ar(items, n)
+    name = targets_lib.BOP19_FILE if chosen.name == "bop19" else chosen.name
+    label = f"as the BOP toolkit pools them over the {n} targets of {name}"
+    if others:
+        label += f" ({others} of them of objects not evaluated here, counted as misses)"
+    return {**out, "pooling": "bop19", "targets_file": chosen.name,
+            "targets_not_evaluated": others, "label": label}
 
 
 def format_table(result: dict) -> str:

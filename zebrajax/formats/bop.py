@@ -271,18 +271,15 @@ def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 def symmetry_transforms(
-    info: ModelInfo, max_sym_disc_step: float = 0.01, include_identity_step: bool = True
+    info: ModelInfo, max_sym_disc_step: float = 0.01
 ) -> list[dict[str, np.ndarray]]:
     """The object's symmetry set, as the BOP toolkit builds it (``misc.get_symmetry_transformations``).
 
     Discrete set: the identity plus each listed 4x4.  Each continuous symmetry is discretised into
     ``n = ceil(pi / max_sym_disc_step)`` rotations by ``k * 2 pi / n`` about its axis through its
     offset (``t = offset - R offset``).  With continuous symmetries every (discrete d, continuous c)
-    pair gives ``R = R_c R_d``, ``t = R_c t_d + t_c``.
-
-    The toolkit's loop runs k = 1..n-1 and so leaves the identity out of an object that only has
-    continuous symmetries (the ground-truth pose itself then has a small non-zero MSSD).
-    ``include_identity_step=True`` (default) adds k = 0; pass False for the toolkit's exact list.
+    pair gives ``R = R_c R_d``, ``t = R_c t_d + t_c``; k runs 0..n-1, so the identity is in
+    every set (``tests/test_bop_toolkit.py`` compares the list with the toolkit's).
 
     Returns:
       list of {"R": (3, 3) float64, "t": (3, 1) float64 mm}, the toolkit's layout.
@@ -295,7 +292,7 @@ def symmetry_transforms(
         n = int(math.ceil(math.pi / max_sym_disc_step))
         step = 2.0 * math.pi / n
         offset = np.asarray(sym["offset"], np.float64).reshape(3, 1)
-        for k in range(0 if include_identity_step else 1, n):
+        for k in range(n):
             R = _axis_angle(np.asarray(sym["axis"], np.float64), k * step)
             cont.append({"R": R, "t": offset - R @ offset})
     if not cont:
@@ -396,11 +393,32 @@ def load_test_targets(path: str | os.PathLike) -> list[Target]:
     return out
 
 
+def _truncated(path: str) -> str | None:
+    """Why a PNG or JPEG file is cut short (no IEND chunk / end-of-image marker near its end),
+    or None: OpenCV decodes such files without an error, the missing rows grey or black."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in (".png", ".jpg", ".jpeg"):
+        return None
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(0, size - 4096))
+        tail = f.read()
+    if ext == ".png" and b"IEND" not in tail:
+        return f"truncated PNG ({size} bytes, no IEND chunk at its end)"
+    if ext != ".png" and b"\xff\xd9" not in tail:
+        return f"truncated JPEG ({size} bytes, no end-of-image marker)"
+    return None
+
+
 def _imread(path: str, flags: int) -> np.ndarray:
     import cv2
 
     if not os.path.isfile(path):
         raise FileNotFoundError(f"expected image not found: {path}")
+    why = _truncated(path)
+    if why:
+        raise ValueError(f"{path}: {why}; re-download or re-extract it")
     img = cv2.imread(path, flags)
     if img is None:
         raise ValueError(f"{path}: OpenCV cannot decode this image")

@@ -6,7 +6,9 @@ For every (image, GT instance) of the split whose object has a surface encoding:
   format: :func:`zebrajax.formats.codemap.write_code_map`, background distinct from code 0), rendered alone
   (amodal) from the encoding's upsampled mesh with OpenCV pixel centres;
 - ``mask/`` and ``mask_visib/`` of every instance of the image, where the dataset lacks them (the
-  BOP toolkit's convention; occlusion by the other annotated objects).
+  BOP toolkit's convention; occlusion by the other annotated objects): into the scene folder, or
+  with ``masks_dir`` into ``{masks_dir}/{scene_id:06d}/mask(_visib)/`` (evaluation's choice: it
+  leaves the dataset as it is; :func:`mask_path` finds either).
 
 Defaults: encodings from ``{root}/zebrajax_codes`` (``python -m zebrajax.encode --models
 {root}/models --out {root}/zebrajax_codes``), labels to ``{root}/{split}_codes``.  The run is
@@ -50,6 +52,18 @@ class ImageTask:
     # (gt_id, R 9 floats, t 3 floats): the poses code maps are rendered at where they differ
     # from the ground truth (symmetry-aware labels: the canonical pose)
     code_poses: tuple = ()
+    mask_scene: str = ""  # where rendered masks go ("" = scene_dir)
+
+
+def mask_path(scene_dir: str, im_id: int, gt_id: int, visib: bool,
+              masks_dir: str | None = None) -> str:
+    """The dataset's mask where it has one, else the one :func:`run` rendered under
+    ``masks_dir`` (``{masks_dir}/{scene_id:06d}/...``)."""
+    p = bop.mask_path(scene_dir, im_id, gt_id, visib)
+    if masks_dir and not os.path.exists(p):
+        scene = os.path.join(masks_dir, os.path.basename(os.path.normpath(scene_dir)))
+        return bop.mask_path(scene, im_id, gt_id, visib)
+    return p
 
 
 def _code_path(task: ImageTask, gt_id: int) -> str:
@@ -60,8 +74,8 @@ def _outputs(task: ImageTask) -> list[str]:
     paths = [_code_path(task, g) for g in task.code_gt_ids]
     if task.need_masks:
         for gt_id, *_ in task.instances:
-            paths.append(bop.mask_path(task.scene_dir, task.im_id, gt_id, visib=False))
-            paths.append(bop.mask_path(task.scene_dir, task.im_id, gt_id, visib=True))
+            paths.append(bop.mask_path(task.mask_scene or task.scene_dir, task.im_id, gt_id, False))
+            paths.append(bop.mask_path(task.mask_scene or task.scene_dir, task.im_id, gt_id, True))
     return paths
 
 
@@ -118,8 +132,9 @@ def render_image(task: ImageTask) -> int:
             written += 1
     if task.need_masks:
         gt_ids = sorted(by_gt)
-        paths = [(bop.mask_path(task.scene_dir, task.im_id, g, False),
-                  bop.mask_path(task.scene_dir, task.im_id, g, True)) for g in gt_ids]
+        where = task.mask_scene or task.scene_dir
+        paths = [(bop.mask_path(where, task.im_id, g, False),
+                  bop.mask_path(where, task.im_id, g, True)) for g in gt_ids]
         if not all(os.path.exists(p) for pair in paths for p in pair):
             a = _annotator(task.size)
             for g in gt_ids:
@@ -151,10 +166,11 @@ def _scene_image_size(scene: str, fallback: tuple[int, int] | None) -> tuple[int
 
 
 def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=None,
-         scenes=None, symmetry_aware: bool = False) -> tuple[list[ImageTask], dict[int, str]]:
+         scenes=None, symmetry_aware: bool = False,
+         masks_dir: str | None = None) -> tuple[list[ImageTask], dict[int, str]]:
     """All image tasks of a split (finished ones included) and the encodings they use.
     ``symmetry_aware``: code maps of symmetric objects from their canonical poses
-    (:mod:`zebrajax.surface.symmetry`)."""
+    (:mod:`zebrajax.surface.symmetry`); ``masks_dir``: where masks the dataset lacks go."""
     models_dir = os.path.join(dataset_root, "models")
     if not os.path.isdir(models_dir):
         raise FileNotFoundError(f"expected BOP models folder not found: {models_dir}")
@@ -199,6 +215,7 @@ def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=No
             need_masks = not all(
                 os.path.exists(bop.mask_path(scene, im_id, gt_id, v))
                 for gt_id in range(len(insts)) for v in (False, True))
+            mask_scene = os.path.join(masks_dir, f"{scene_id:06d}") if need_masks and masks_dir else ""
             if need_masks:
                 for g in insts:
                     p = bop.model_path(models_dir, g.obj_id)
@@ -211,7 +228,7 @@ def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=No
                 tuple(cams[im_id].K.reshape(-1).tolist()),
                 tuple((gt_id, g.obj_id, tuple(g.R.reshape(-1).tolist()), tuple(g.t.tolist()))
                       for gt_id, g in enumerate(insts)),
-                tuple(code_ids), need_masks, tuple(code_poses)))
+                tuple(code_ids), need_masks, tuple(code_poses), mask_scene))
     return tasks, encodings
 
 
@@ -248,12 +265,14 @@ def _check_manifest(out_dir: str, encodings: dict[int, str], symmetry_aware: boo
 
 def run(dataset_root: str, split: str, codes_dir: str | None = None, out_dir: str | None = None,
         objects=None, scenes=None, workers: int = 1, backend: str | None = None,
-        progress: bool = True, symmetry_aware: bool = False) -> dict:
+        progress: bool = True, symmetry_aware: bool = False, masks_dir: str | None = None) -> dict:
     """Render every missing label of a split; returns counts.  ``symmetry_aware``: see
-    :func:`plan` (the labels go to their own folder: the default ``out_dir`` gets ``_sym``)."""
+    :func:`plan` (the labels go to their own folder: the default ``out_dir`` gets ``_sym``);
+    ``masks_dir``: masks the dataset lacks go there instead of into its scene folders."""
     codes_dir = codes_dir or os.path.join(dataset_root, "zebrajax_codes")
     out_dir = out_dir or os.path.join(dataset_root, f"{split}_codes" + ("_sym" if symmetry_aware else ""))
-    tasks, encodings = plan(dataset_root, split, codes_dir, out_dir, objects, scenes, symmetry_aware)
+    tasks, encodings = plan(dataset_root, split, codes_dir, out_dir, objects, scenes, symmetry_aware,
+                            masks_dir)
     _check_manifest(out_dir, encodings, symmetry_aware)
     todo = [t for t in tasks if not all(os.path.exists(p) for p in _outputs(t))]
     stats = {"images": len(tasks), "skipped": len(tasks) - len(todo), "files": 0}

@@ -154,10 +154,26 @@ def surface_texture(rng: np.random.Generator, size: int, natural: list[np.ndarra
     return procedural_background(rng, size, size)
 
 
+MOTION_BLUR_SIZES = (3, 5, 7)  # odd: an even kernel has no centre pixel and shifts the image
+
+
+def motion_blur(x: np.ndarray, k: int, angle_deg: float) -> np.ndarray:
+    """A linear motion blur of ``k`` px (odd) at ``angle_deg``: a line kernel rotated about its
+    centre pixel, which ``filter2D`` anchors at the output pixel, so the image does not move (an
+    even kernel's centroid lies half a pixel off its anchor: up to 0.86 px of shift)."""
+    if k < 1 or k % 2 == 0:
+        raise ValueError(f"motion blur kernel size must be odd and positive, got {k}")
+    kernel = np.zeros((k, k), np.float32)
+    kernel[k // 2, :] = 1.0 / k
+    rot = cv2.getRotationMatrix2D((k // 2, k // 2), angle_deg, 1.0)
+    kernel = cv2.warpAffine(kernel, rot, (k, k))
+    return cv2.filter2D(x, -1, kernel / max(float(kernel.sum()), 1e-6))
+
+
 def camera_effects(rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
     """A camera's imperfections on a rendered (H, W, 3) uint8 RGB image, each drawn at random:
     white balance (per-channel gains 0.85-1.15), exposure (2^U[-0.8, 0.4]), contrast / gamma,
-    defocus (p 0.4, Gaussian sigma 0.3-1.4 px) or motion blur (p 0.15, 3-7 px), shot and read
+    defocus (p 0.4, Gaussian sigma 0.3-1.4 px) or motion blur (p 0.15, 3, 5 or 7 px), shot and read
     noise, and a JPEG round trip at quality 45-95."""
     x = img.astype(np.float32) / 255.0
     x = x * rng.uniform(0.85, 1.15, 3).astype(np.float32)
@@ -168,12 +184,7 @@ def camera_effects(rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
     if u < 0.4:
         x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.4))
     elif u < 0.55:
-        k = int(rng.integers(3, 8))
-        kernel = np.zeros((k, k), np.float32)
-        kernel[k // 2, :] = 1.0 / k
-        rot = cv2.getRotationMatrix2D(((k - 1) / 2, (k - 1) / 2), rng.uniform(0, 180), 1.0)
-        kernel = cv2.warpAffine(kernel, rot, (k, k))
-        x = cv2.filter2D(x, -1, kernel / max(float(kernel.sum()), 1e-6))
+        x = motion_blur(x, int(rng.choice(MOTION_BLUR_SIZES)), rng.uniform(0, 180))
     shot, read = rng.uniform(0.0, 0.02), rng.uniform(0.002, 0.02)
     sigma = np.sqrt(shot * np.clip(x, 0, 1) / 10.0 + read ** 2)
     x = x + sigma * rng.standard_normal(x.shape).astype(np.float32)

@@ -302,6 +302,7 @@ def train_all(cfg, workdir: str, make_validator=None, progress: bool = True,
     obj_ids)`` gives each network's validator (or None)."""
     check_sections(cfg)
     sharding.maybe_initialize_distributed(cfg.distributed)
+    prepare.check_inputs(cfg)  # local inputs first: the first error names the real problem
     weights.resolve(cfg.backbone_weights, encoder=cfg.net.encoder)  # a download happens now, not after the data work
     if jax.process_index() == 0:
         prepare.prepare(cfg, progress)
