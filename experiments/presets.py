@@ -65,6 +65,28 @@ def ablation(name: str, arg):
     return c
 
 
+STUDY_SEEDS = (0, 1, 2)  # every point of a study at these seeds (data, initialisation, batches)
+
+
+def study(name: str, arg):
+    """The base of a seeded study (issue 25): ``arg=None`` the quick start's world and budget
+    (demo objects, 2,500 steps; each seed synthesizes its own scenes into
+    ``runs/study_data_seed{s}``), ``"paper"`` the paper's LM-O config (ResNet-34, 256 px, 380k
+    steps: a GPU's job)."""
+    if arg is None:
+        c = sibling("quickstart.py").get_config()
+        c.name = f"{name}"
+        c.dataset_root = "runs/study_data"
+        c.val_every = 0
+    elif arg == "paper":
+        c = sibling("lmo.py").get_config()
+        c.name = f"{name}_paper"
+    else:
+        raise ValueError(f"experiments/{name}.py: arg must be None (CPU study) or 'paper', "
+                         f"got {arg!r}")
+    return c
+
+
 def table_top(c, models: str):
     """The synthesis that transfers to real photos (issue 15): table-top scenes of all the
     dataset's objects with distractors, occluders, random materials and camera effects, the

@@ -176,3 +176,103 @@ def test_bits_sweep_codes_live_under_the_command_line_dataset_root(tmp_path):
                            [f"dataset_root={tmp_path}"])
     dirs = {prepare.codes_dir(p["config"]) for p in pts}
     assert dirs == {str(tmp_path / f"zebrajax_codes_{b}") for b in (8, 12, 16)}
+
+
+SEEDED_SWEEP = '''
+from zebrajax import config
+
+SWEEP_EVAL = {{"solvers": ("ransac_epnp",), "bits_used": (4, 8), "seeds": (0, 1)}}
+
+
+def get_config(arg=None):
+    return config.load({ycbv!r}, {tiny!r} + ["dataset_root={root}", "synthetic.test_images=3",
+                                             "checkpoint_every=3", "log_every=1", "num_steps=3"])
+
+
+def sweep(arg=None):
+    yield {{"name": "hier", "loss.hist_weighting": True}}
+    yield {{"name": "bce", "loss.hist_weighting": False}}
+'''
+
+
+def test_seeds_axis_stats_and_rerun(tmp_path):
+    """2 points x 2 seeds: each seed trains in its own folder on its own synthesized data, the
+    table's mean / sd / interval and the paired difference are those of the per-seed rows
+    (recomputed here with numpy and the t table), and a rerun trains and evaluates nothing."""
+    path = tmp_path / "seeded.py"
+    path.write_text(SEEDED_SWEEP.format(ycbv=str(ROOT / "experiments" / "ycbv.py"), tiny=TINY,
+                                        root=str(tmp_path / "data")))
+    wd = tmp_path / "sw"
+    assert sweep.main([str(path), "--workdir", str(wd)]) == 0
+    for point in ("hier", "bce"):
+        for s in (0, 1):
+            saved = json.loads((wd / point / f"seed-{s}" / "obj_000001" / "checkpoints" / "3"
+                                / "config" / "metadata").read_text())
+            assert saved["seed"] == s and saved["data_seed"] == s
+            assert saved["dataset_root"] == f"{tmp_path / 'data'}_seed{s}"
+    assert (tmp_path / "data_seed0").is_dir() and (tmp_path / "data_seed1").is_dir()
+    rows = list(csv_rows(wd / "results.csv"))
+    assert len(rows) == 2 * 2 * 2 and {r["seed"] for r in rows} == {"0", "1"}
+    res = json.loads((wd / "results.json").read_text())
+    val = {(r["point"], int(r["seed"]), int(r["bits_used"])): r["add_s_recall"]
+           for r in res["rows"]}
+    for e in res["seed_stats"]:
+        v = np.array([val[(e["point"], s, e["bits_used"])] for s in (0, 1)])
+        assert e["n"] == 2 and e["mean"] == pytest.approx(v.mean(), abs=1e-12)
+        assert e["std"] == pytest.approx(v.std(ddof=1), abs=1e-12)
+        assert e["hi"] - e["mean"] == pytest.approx(12.7062047 * v.std(ddof=1) / np.sqrt(2),
+                                                    abs=1e-6)
+        if e["point"] == "bce":
+            d = np.array([val[("bce", s, e["bits_used"])] - val[("hier", s, e["bits_used"])]
+                          for s in (0, 1)])
+            assert e["vs_reference"]["mean"] == pytest.approx(d.mean(), abs=1e-12)
+        else:
+            assert "vs_reference" not in e
+    md = (wd / "results.md").read_text()
+    assert "mean +- sd [95 % interval]" in md and "Paired difference from hier" in md
+    # A rerun does no work and prints the same table.
+    logs = {p: _lines(p) for p in wd.rglob("metrics.jsonl")}
+    stamps = {p: os.path.getmtime(p) for p in wd.rglob("results.json") if "eval" in p.parts}
+    assert sweep.main([str(path), "--workdir", str(wd)]) == 0
+    assert (wd / "results.md").read_text() == md
+    assert all(_lines(p) == v for p, v in logs.items())
+    assert all(os.path.getmtime(p) == t for p, t in stamps.items())
+
+
+@pytest.mark.parametrize("name,points", [("study_bits", 1), ("study_hier", 2), ("study_radix", 4)])
+def test_studies_build_at_cpu_and_paper_size(name, points):
+    """The seeded studies: 3 seeds; the CPU study in the quick start's world on its own data,
+    the paper one on LM-O at ResNet-34 / 256 px."""
+    path = str(ROOT / "experiments" / f"{name}.py")
+    assert sweep.eval_spec(path)["seeds"] == (0, 1, 2)
+    cpu, paper = sweep.load_sweep(path), sweep.load_sweep(path, "paper")
+    assert len(cpu) == len(paper) == points
+    assert cpu[0]["config"].dataset == "demo" and cpu[0]["config"].dataset_root == "runs/study_data"
+    assert paper[0]["config"].dataset == "lmo" and paper[0]["config"].input_size == 256
+    assert paper[0]["config"].net.encoder == "resnet34"
+    s1 = sweep.seeded(cpu[0]["config"], 1)
+    assert (s1.seed, s1.data_seed, s1.dataset_root) == (1, 1, "runs/study_data_seed1")
+    if name == "study_radix":
+        assert [p["config"].net.radix for p in cpu] == [2, 4, 16, 256]
+        assert all(p["config"].net.bits == 8 for p in cpu)
+        assert all(p["config"].net.bits == 16 for p in paper)
+    if name == "study_bits":
+        assert cpu[0]["config"].net.bits == 12 and paper[0]["config"].net.bits == 16
+
+
+@pytest.mark.parametrize("name,point", [("study_bits", 0), ("study_hier", 1), ("study_radix", 3)])
+def test_paper_size_studies_take_a_step(tmp_path, name, point):
+    """The paper-size network of each study (radix 256 for the radix study) takes one step on
+    demo scenes (64 px crops keep it to a CPU minute)."""
+    from zebrajax.training import loop
+
+    p = sweep.load_sweep(str(ROOT / "experiments" / f"{name}.py"), "paper", [
+        f"dataset_root={tmp_path / 'data'}", "synthetic.demo=true", "objects=1", "dataset=demo",
+        "synthetic.images=3", "synthetic.test_images=0", "synthetic.width=320",
+        "synthetic.height=240", "synthetic.workers=1", "num_workers=0", "input_size=64",
+        "train_splits=train_pbr", "split_batch=2", "num_steps=1", "checkpoint_every=1",
+        "log_every=1", "backbone_weights="])[point]
+    cfg = p["config"]
+    assert cfg.net.base_width == 64 and tuple(cfg.net.blocks) == (3, 4, 6, 3)
+    out = loop.train_all(cfg, str(tmp_path / "run"), progress=False)
+    assert out[1]["step"] == 1 and np.isfinite(out[1]["loss"])

@@ -17,10 +17,19 @@ solver comparison and the inference-time bit truncation (the paper's Fig. 4b: AD
 first j bits, via the prefix tables) run over the trained networks.  ``{workdir}/sweep.json``
 records the points; a changed sweep in the same workdir is an error naming the difference.
 
+Seeds (``--seeds 0,1,2`` or ``SWEEP_EVAL["seeds"]``): every point is trained and evaluated at
+each seed, in ``{workdir}/{name}/seed-{s}/``, with ``seed=s`` (initialisation, batches) and,
+where the config synthesizes its data, ``data_seed=s`` with ``dataset_root`` + ``_seed{s}`` (other
+scenes per seed; a fixed dataset stays fixed).  The tables then give per point the mean, the
+standard deviation and the 95 % t interval over seeds, and every point's paired difference from
+the first point over the seeds both have (:mod:`zebrajax.evaluation.stats`); seeds can be added
+to a finished sweep, which then trains only the new ones.
+
 Results: ``{workdir}/results.md`` (tables shaped like the paper's: rows = points, columns =
 solvers; rows = points, columns = bits used; error rate per bit position), ``results.csv`` (one
-row per point x solver x bits used) and the plots ``bits_used.png`` (ADD(-S) vs bits used) and
-``bit_errors.png`` (error rate per bit position, the paper's Fig. 4c).
+row per point x seed x solver x bits used) and the plots ``bits_used.png`` (ADD(-S) vs bits
+used, with the seeds' 95 % intervals) and ``bit_errors.png`` (error rate per bit position, the
+paper's Fig. 4c).
 """
 
 from __future__ import annotations
@@ -33,7 +42,7 @@ import sys
 import numpy as np
 
 from zebrajax import config as config_lib
-from zebrajax.evaluation import report, validation
+from zebrajax.evaluation import report, stats, validation
 from zebrajax.model import checkpoint
 from zebrajax.pose import pnp
 from zebrajax.training import loop
@@ -90,11 +99,25 @@ def load_sweep(path: str, arg: str | None = None, overrides=()) -> list[dict]:
 def eval_spec(path: str) -> dict:
     """``SWEEP_EVAL`` of a sweep config with defaults filled in."""
     spec = dict(getattr(config_lib.load_module(path), "SWEEP_EVAL", {}))
-    unknown = set(spec) - {"solvers", "bits_used"}
+    unknown = set(spec) - {"solvers", "bits_used", "seeds"}
     if unknown:
         raise ValueError(f"{path}: SWEEP_EVAL has unknown keys {sorted(unknown)}")
     return {"solvers": tuple(spec.get("solvers", DEFAULT_SOLVERS)),
-            "bits_used": tuple(spec.get("bits_used", ()))}
+            "bits_used": tuple(spec.get("bits_used", ())),
+            "seeds": tuple(int(x) for x in spec.get("seeds", ()))}
+
+
+def seeded(cfg, seed: int):
+    """A point's config at one seed: ``seed`` (initialisation, batches) and, where the config
+    synthesizes its data, ``data_seed`` with a dataset folder of its own."""
+    out = cfg.copy_and_resolve_references()
+    out.seed = int(seed)
+    syn = out.synthetic
+    if syn.images > 0 or syn.test_images > 0 or syn.val_images > 0:
+        out.data_seed = int(seed)
+        out.dataset_root = f"{cfg.dataset_root.rstrip(os.sep)}_seed{int(seed)}"
+    config_lib.validate(out)
+    return out
 
 
 def _check_record(workdir: str, record: dict) -> None:
@@ -106,11 +129,13 @@ def _check_record(workdir: str, record: dict) -> None:
         old_pts = {p["name"]: p["overrides"] for p in old["points"]}
         new_pts = {p["name"]: p["overrides"] for p in record["points"]}
         changed = [n for n in new_pts if n in old_pts and old_pts[n] != new_pts[n]]
-        if changed or old.get("base_overrides") != record["base_overrides"]:
+        if (changed or old.get("base_overrides") != record["base_overrides"]
+                or bool(old.get("seeds")) != bool(record.get("seeds"))):
             raise ValueError(f"{path}: this workdir holds a different sweep (points {changed or ''}"
                              f" base overrides {old.get('base_overrides')} vs "
                              f"{record['base_overrides']}); use another --workdir")
-        if set(new_pts) == set(old_pts):
+        record = {**record, "seeds": sorted(set(old.get("seeds") or []) | set(record["seeds"]))}
+        if set(new_pts) == set(old_pts) and record["seeds"] == sorted(old.get("seeds") or []):
             return
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
@@ -131,10 +156,14 @@ def _bits_list(cfg, bits_used) -> list[int]:
 
 def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=None,
         bits_used=None, detections: str | None = None, train: bool = True,
-        progress: bool = True) -> dict:
-    """Train (resumably) and evaluate every point; write and return the collected results."""
+        progress: bool = True, seeds=None) -> dict:
+    """Train (resumably) and evaluate every point (at every seed, where seeds are given); write
+    and return the collected results."""
     points = load_sweep(path, arg, overrides)
     spec = eval_spec(path)
+    seeds = tuple(int(x) for x in (seeds if seeds is not None else spec["seeds"]))
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds {seeds}: a seed is listed twice")
     solvers = tuple(solvers or spec["solvers"])
     for s in solvers:
         if s not in pnp.SOLVERS:
@@ -142,20 +171,25 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
     bits_used = tuple(bits_used if bits_used is not None else spec["bits_used"])
     os.makedirs(workdir, exist_ok=True)
     _check_record(workdir, {"config": os.path.abspath(path), "config_arg": arg,
-                            "base_overrides": list(overrides),
+                            "base_overrides": list(overrides), "seeds": list(seeds),
                             "points": [{"name": p["name"], "overrides": p["overrides"]}
                                        for p in points]})
     rows, per_bit = [], {}
-    for i, p in enumerate(points):
+    units = [(p, s) for p in points for s in (seeds or (None,))]
+    for i, (p, seed) in enumerate(units):
         cfg, pdir = p["config"], os.path.join(workdir, p["name"])
+        if seed is not None:
+            cfg, pdir = seeded(cfg, seed), os.path.join(pdir, f"seed-{seed}")
         if progress:
-            print(f"[sweep] point {i + 1}/{len(points)}: {p['name']} {p['overrides']}",
+            at = "" if seed is None else f" seed {seed}"
+            print(f"[sweep] {i + 1}/{len(units)}: {p['name']}{at} {p['overrides']}",
                   file=sys.stderr, flush=True)
         if train:
             loop.train_all(cfg, pdir, validation.make_validator, progress)
         elif not _finished(cfg, pdir):
             print(f"[sweep] {p['name']}: not trained yet, skipped (--no-train)", file=sys.stderr)
             continue
+        key = p["name"] if seed is None else f"{p['name']}@seed-{seed}"
         first = True
         for solver in solvers:
             for b in _bits_list(cfg, bits_used):
@@ -170,17 +204,52 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
                                        labels=first and b == int(cfg.net.bits))
                 if b == int(cfg.net.bits) and first:
                     rates = [v["per_bit_error"] for v in res["objects"].values() if v["per_bit_error"]]
-                    per_bit[p["name"]] = np.mean(np.array(rates), 0).tolist() if rates else None
+                    per_bit[key] = np.mean(np.array(rates), 0).tolist() if rates else None
                     first = False
                 m = res["mean"]
-                rows.append({"point": p["name"], "overrides": json.dumps(p["overrides"]),
+                rows.append({"point": p["name"], "seed": -1 if seed is None else seed,
+                             "overrides": json.dumps(p["overrides"]),
                              "solver": solver, "bits_used": b, "bits": int(cfg.net.bits),
                              "radix": int(cfg.net.radix), **{k: m[k] for k in (
                                  "add_s_recall", "auc_add_s", "auc_add_s_or_add", "instances")}})
     result = {"points": [p["name"] for p in points], "solvers": list(solvers), "rows": rows,
-              "per_bit_error": per_bit}
+              "seeds": list(seeds), "per_bit_error": _mean_per_bit(per_bit, points, seeds)}
+    if seeds:
+        result["seed_stats"] = seed_stats(result)
     write_results(workdir, result)
     return result
+
+
+def _mean_per_bit(per_bit: dict, points, seeds) -> dict:
+    """{point: per-bit error rates}, the mean over its seeds where there are seeds."""
+    if not seeds:
+        return per_bit
+    out = {}
+    for p in points:
+        v = [per_bit[k] for k in per_bit if k.startswith(p["name"] + "@seed-") and per_bit[k]]
+        out[p["name"]] = np.mean(np.array(v), 0).tolist() if v else None
+    return out
+
+
+def seed_stats(result: dict, metric: str = "add_s_recall") -> list[dict]:
+    """Per (point, solver, bits used): the :func:`stats.summary` of ``metric`` over seeds and the
+    paired difference from the first point (the reference) over their common seeds."""
+    rows, ref = result["rows"], result["points"][0]
+    by: dict = {}
+    for r in rows:
+        by.setdefault((r["point"], r["solver"], r["bits_used"]), {})[r["seed"]] = r[metric]
+    out = []
+    for (point, solver, b), vals in by.items():
+        entry = {"point": point, "solver": solver, "bits_used": b, "metric": metric,
+                 "per_seed": {str(k): v for k, v in sorted(vals.items())},
+                 **stats.summary(vals.values()).as_dict()}
+        base = by.get((ref, solver, b))
+        if point != ref and base and set(base) & set(vals):
+            d = stats.paired(base, vals)
+            entry["vs_reference"] = {"reference": ref, **d.as_dict(),
+                                     "verdict": stats.verdict(d, +1)}
+        out.append(entry)
+    return out
 
 
 def _finished(cfg, pdir: str) -> bool:
@@ -193,10 +262,58 @@ def _finished(cfg, pdir: str) -> bool:
     return True
 
 
+def _cell(e: dict) -> str:
+    """mean +- sd [95 % interval] (n), in percent."""
+    if e["n"] < 2:
+        return f"{100 * e['mean']:.1f} (1 seed)"
+    return (f"{100 * e['mean']:.1f} +- {100 * e['std']:.1f} [{100 * e['lo']:.1f}, "
+            f"{100 * e['hi']:.1f}] ({e['n']})")
+
+
+def seed_tables(result: dict) -> list[str]:
+    """Markdown over seeds: ADD(-S) per point x solver (all bits), the paired differences from the
+    first point, and per point x bits used (first solver)."""
+    st, pts, solvers = result["seed_stats"], result["points"], result["solvers"]
+    bits = {r["point"]: r["bits"] for r in result["rows"]}
+    full = {(e["point"], e["solver"]): e for e in st if e["bits_used"] == bits.get(e["point"])}
+    out = ["### ADD(-S) recall % over seeds (all bits): mean +- sd [95 % interval] (seeds)", "",
+           "| point | " + " | ".join(solvers) + " |", "|---" * (len(solvers) + 1) + "|"]
+    for p in pts:
+        out.append(f"| {p} | " + " | ".join(_cell(full[(p, s)]) if (p, s) in full else "-"
+                                          for s in solvers) + " |")
+    diffs = [e for e in st if "vs_reference" in e]
+    if diffs:
+        out += ["", f"### Paired difference from {pts[0]} (ADD(-S) recall points, the seeds both "
+                "have)", "", "| point | solver | bits used | mean | 95 % interval | seeds | "
+                f"point > {pts[0]}? |", "|---|---|---|---|---|---|---|"]
+        for e in sorted(diffs, key=lambda e: (pts.index(e["point"]), e["solver"], -e["bits_used"])):
+            d = e["vs_reference"]
+            lo, hi = (f"{100 * d['lo']:+.1f}", f"{100 * d['hi']:+.1f}") if d["n"] > 1 else ("-", "-")
+            out.append(f"| {e['point']} | {e['solver']} | {e['bits_used']} | {100 * d['mean']:+.1f} "
+                       f"| [{lo}, {hi}] | {d['n']} | {d['verdict']} |")
+    s0 = solvers[0]
+    used = sorted({e["bits_used"] for e in st if e["solver"] == s0})
+    if len(used) > 1:
+        by = {(e["point"], e["bits_used"]): e for e in st if e["solver"] == s0}
+        out += ["", f"### ADD(-S) recall % by bits used over seeds ({s0}; Fig. 4b): mean "
+                "[95 % interval]", "", "| point | " + " | ".join(str(b) for b in used) + " |",
+                "|---" * (len(used) + 1) + "|"]
+        for p in pts:
+            cells = []
+            for b in used:
+                e = by.get((p, b))
+                cells.append("-" if e is None else f"{100 * e['mean']:.1f}" + (
+                    f" [{100 * e['lo']:.1f}, {100 * e['hi']:.1f}]" if e["n"] > 1 else ""))
+            out.append(f"| {p} | " + " | ".join(cells) + " |")
+    return out
+
+
 def tables(result: dict) -> str:
     """Markdown: ADD(-S) by point x solver (all bits), by point x bits used (first solver), and
-    the error rate per bit position."""
+    the error rate per bit position; over seeds where the sweep has them."""
     rows, pts = result["rows"], result["points"]
+    if result.get("seeds"):
+        return "\n".join(seed_tables(result) + _per_bit_table(result)) + "\n"
     full = {(r["point"], r["solver"]): r for r in rows if r["bits_used"] == r["bits"]}
     out = ["### ADD(-S) recall % (all bits)", "",
            "| point | " + " | ".join(result["solvers"]) + " |",
@@ -214,6 +331,11 @@ def tables(result: dict) -> str:
         for p in pts:
             out.append(f"| {p} | " + " | ".join(
                 f"{100 * by[(p, b)]['add_s_recall']:.1f}" if (p, b) in by else "-" for b in used) + " |")
+    return "\n".join(out + _per_bit_table(result)) + "\n"
+
+
+def _per_bit_table(result: dict) -> list[str]:
+    out = []
     pb = {p: v for p, v in result["per_bit_error"].items() if v}
     if pb:
         n = max(len(v) for v in pb.values())
@@ -221,13 +343,13 @@ def tables(result: dict) -> str:
                 "| point | " + " | ".join(str(j) for j in range(1, n + 1)) + " |", "|---" * (n + 1) + "|"]
         for p, v in pb.items():
             out.append(f"| {p} | " + " | ".join([f"{x:.3f}" for x in v] + ["-"] * (n - len(v))) + " |")
-    return "\n".join(out) + "\n"
+    return out
 
 
 def write_results(workdir: str, result: dict) -> None:
     with open(os.path.join(workdir, "results.md"), "w") as f:
         f.write(tables(result))
-    keys = ("point", "solver", "bits_used", "bits", "radix", "add_s_recall", "auc_add_s",
+    keys = ("point", "seed", "solver", "bits_used", "bits", "radix", "add_s_recall", "auc_add_s",
             "auc_add_s_or_add", "instances", "overrides")
     with open(os.path.join(workdir, "results.csv"), "w") as f:
         f.write(",".join(keys) + "\n")
@@ -248,6 +370,16 @@ def _plots(workdir: str, result: dict) -> None:
     s0 = result["solvers"][0]
     fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
     for p in result["points"]:
+        if result.get("seeds"):  # mean over seeds, the 95 % interval as error bars
+            es = sorted((e["bits_used"], e) for e in result["seed_stats"]
+                        if e["point"] == p and e["solver"] == s0)
+            if es:
+                b = [x for x, _ in es]
+                m = np.array([100 * e["mean"] for _, e in es])
+                lo = np.array([100 * e["lo"] if e["n"] > 1 else 100 * e["mean"] for _, e in es])
+                hi = np.array([100 * e["hi"] if e["n"] > 1 else 100 * e["mean"] for _, e in es])
+                ax.errorbar(b, m, yerr=[m - lo, hi - m], fmt="o-", capsize=3, label=p)
+            continue
         pr = sorted((r["bits_used"], r["add_s_recall"]) for r in result["rows"]
                     if r["point"] == p and r["solver"] == s0)
         if pr:
@@ -284,14 +416,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bits-used", default=None, help="comma-separated bit counts for truncation")
     p.add_argument("--detections", default=None, help="BOP'22 or legacy detections for evaluation")
     p.add_argument("--no-train", action="store_true", help="only evaluate points already trained")
+    p.add_argument("--seeds", default=None,
+                   help="comma-separated seeds: every point at each (default: SWEEP_EVAL's)")
     args = p.parse_intermixed_args(argv)
     stem = os.path.splitext(os.path.basename(args.config))[0]
     workdir = args.workdir or os.path.join("runs", stem + (f"_{args.config_arg}" if args.config_arg else ""))
     solvers = args.solvers.split(",") if args.solvers else None
     bits_used = [int(b) for b in args.bits_used.split(",")] if args.bits_used else None
     try:
+        seeds = [int(x) for x in args.seeds.split(",") if x.strip()] if args.seeds else None
         result = run(args.config, workdir, args.config_arg, args.overrides, solvers, bits_used,
-                     args.detections, train=not args.no_train)
+                     args.detections, train=not args.no_train, seeds=seeds)
     except config_lib.USER_ERRORS as e:
         return config_lib.cli_error(e)
     print(tables(result))
