@@ -30,6 +30,11 @@ learning rate.  ``net.encoder=resnet34 backbone_weights='' net.base_width=16 net
 optim.learning_rate=2e-3 num_steps=16000`` is the random-init recipe of issues 15 and 22.  Poses:
 RANSAC/EPnP with a 2-output-cell threshold and an SQPnP refinement (chosen on the quick start's
 synthetic validation splits).
+
+Measured end to end (2026-12-18, 2 cores, 113 min): 3.9 % ADD(-S) on the 77 real targets of
+``../shared`` with detections, 3.3 % on the held-out synthetic scenes (benchmarks/RESULTS.md).
+On the driller, a network of its own (``objects_per_network=one num_steps=1000``) learnt the codes
+faster at the same steps per object; that 8-object run is the next measurement.
 """
 
 import os

@@ -134,9 +134,9 @@ def test_network_path_end_to_end(tmp_path):
 
 def _check_against_files(root, out, res):
     """The result of obj 1 recomputed from the files alone: the instances above visib_fract 0.1
-    counted in scene_gt_info.json, and each CSV pose's ADD to the ground truth of scene_gt.json
-    by brute force; the recall as the fraction of instances some estimate of their image poses
-    within 0.1 d (one instance of the object per image here, so no matching rule is involved)."""
+    counted in scene_gt_info.json, each CSV pose's ADD to every instance of its image by brute
+    force, and the recall by the toolkit's rule written out again here: by score, each estimate
+    to the unmatched instance of lowest ADD below 0.1 d."""
     from zebrajax.evaluation import metrics
     from zebrajax.formats import bop
     from zebrajax.surface import meshes
@@ -148,24 +148,30 @@ def _check_against_files(root, out, res):
         for im, lst in scene_gt.items():
             for g_id, g in enumerate(lst):
                 if g.obj_id == 1 and info[im][g_id].visib_fract > 0.1:
-                    gts.setdefault((int(sdir.name), im), []).append(g)
-    assert max(len(x) for x in gts.values()) == 1  # (the recall below needs it)
+                    gts.setdefault((int(sdir.name), im), {})[g_id] = g
+    n = sum(len(x) for x in gts.values())
     v = res["objects"]["1"]
-    assert v["instances"] == len(gts) == res["mean"]["bop19"]["targets"] > 0
+    assert v["instances"] == n == res["mean"]["bop19"]["targets"] > 0
     assert res["mean"]["bop19"]["pooling"] == "instances"
     pts = meshes.load_mesh(bop.model_path(root / "models", 1)).vertices
     d = bop.load_models_info(root / "models" / "models_info.json")[1].diameter
     (csv,) = out.glob("zebrajax_*-test.csv")
     rows = [r for r in metrics.read_bop_csv(csv) if r["obj_id"] == 1]
-    hits = set()
-    for r in rows:
-        g = gts[(r["scene_id"], r["im_id"])][0]
-        e = np.linalg.norm((pts @ r["R"].T + r["t"]) - (pts @ g.R.T + g.t), axis=1).mean()
-        if e < 0.1 * d:
-            hits.add((r["scene_id"], r["im_id"]))
-    assert v["add_s_recall"] == len(hits) / len(gts)
-    inst = json.loads((out / "instances_obj000001.json").read_text())
-    assert sum(r["ok"] for r in inst) == len(rows)
+    hits = 0
+    for key, inst in gts.items():
+        matched = set()
+        for r in sorted([r for r in rows if (r["scene_id"], r["im_id"]) == key],
+                        key=lambda r: -r["score"]):
+            err = {g_id: np.linalg.norm((pts @ r["R"].T + r["t"]) - (pts @ g.R.T + g.t),
+                                        axis=1).mean() for g_id, g in inst.items()
+                   if g_id not in matched}
+            ok = {g_id: e for g_id, e in err.items() if e < 0.1 * d}
+            if ok:
+                matched.add(min(ok, key=ok.get))
+        hits += len(matched)
+    assert abs(v["add_s_recall"] - hits / n) < 1e-12
+    inst_rows = json.loads((out / "instances_obj000001.json").read_text())
+    assert sum(r["ok"] for r in inst_rows) == len(rows) <= n
 
 
 def test_pred_codes_decodes_bits_and_radix_digits():

@@ -24,7 +24,6 @@ import multiprocessing
 import os
 import sys
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -156,9 +155,7 @@ def _scene_image_size(scene: str, fallback: tuple[int, int] | None) -> tuple[int
         if os.path.isdir(folder):
             names = sorted(os.listdir(folder))
             if names:
-                img = cv2.imread(os.path.join(folder, names[0]), cv2.IMREAD_UNCHANGED)
-                if img is None:
-                    raise ValueError(f"{os.path.join(folder, names[0])}: OpenCV cannot decode it")
+                img = bop.load_image(os.path.join(folder, names[0]))  # names a bad file
                 return img.shape[1], img.shape[0]
     if fallback is None:
         raise FileNotFoundError(f"{scene}: no rgb/ or gray/ images and no camera.json to size the labels")
