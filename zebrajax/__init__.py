@@ -59,7 +59,9 @@ Layer 4, training and inference, side by side (neither imports the other):
 
 Layer 5, evaluation:
   evaluation/metrics     ADD(-S), MSSD, MSPD, AUC, the BOP CSV
-  evaluation/scoring     one object on a split: instances, boxes, matching, scores
+  evaluation/scoring     one object on a split: instances, boxes, errors, scores
+  evaluation/matching    the BOP toolkit's per-threshold matching, recall and AR
+  evaluation/stats       seed statistics of sweeps: mean, sd, t interval, paired difference
   evaluation/report      every object of a config; results.json/csv, pictures
   evaluation/validation  the validator of training that keeps best/
   evaluation/targets     which instances are scored (BOP19 targets, keyframes, all)
