@@ -174,7 +174,7 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
                             "base_overrides": list(overrides), "seeds": list(seeds),
                             "points": [{"name": p["name"], "overrides": p["overrides"]}
                                        for p in points]})
-    rows, per_bit = [], {}
+    rows, per_bit = [], {}  # per_bit: {point: [per-bit error rates of each evaluated seed]}
     units = [(p, s) for p in points for s in (seeds or (None,))]
     for i, (p, seed) in enumerate(units):
         cfg, pdir = p["config"], os.path.join(workdir, p["name"])
@@ -189,7 +189,6 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
         elif not _finished(cfg, pdir):
             print(f"[sweep] {p['name']}: not trained yet, skipped (--no-train)", file=sys.stderr)
             continue
-        key = p["name"] if seed is None else f"{p['name']}@seed-{seed}"
         first = True
         for solver in solvers:
             for b in _bits_list(cfg, bits_used):
@@ -204,7 +203,9 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
                                        labels=first and b == int(cfg.net.bits))
                 if b == int(cfg.net.bits) and first:
                     rates = [v["per_bit_error"] for v in res["objects"].values() if v["per_bit_error"]]
-                    per_bit[key] = np.mean(np.array(rates), 0).tolist() if rates else None
+                    per_bit.setdefault(p["name"], [])
+                    if rates:
+                        per_bit[p["name"]].append(np.mean(np.array(rates), 0))
                     first = False
                 m = res["mean"]
                 rows.append({"point": p["name"], "seed": -1 if seed is None else seed,
@@ -213,22 +214,15 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
                              "radix": int(cfg.net.radix), **{k: m[k] for k in (
                                  "add_s_recall", "auc_add_s", "auc_add_s_or_add", "instances")}})
     result = {"points": [p["name"] for p in points], "solvers": list(solvers), "rows": rows,
-              "seeds": list(seeds), "per_bit_error": _mean_per_bit(per_bit, points, seeds)}
+              "seeds": list(seeds),
+              # the mean over a point's seeds (with seeds every point is listed, None if none ran)
+              "per_bit_error": {n: np.mean(np.array(per_bit[n]), 0).tolist() if per_bit.get(n)
+                                else None for n in ([p["name"] for p in points] if seeds
+                                                    else per_bit)}}
     if seeds:
         result["seed_stats"] = seed_stats(result)
     write_results(workdir, result)
     return result
-
-
-def _mean_per_bit(per_bit: dict, points, seeds) -> dict:
-    """{point: per-bit error rates}, the mean over its seeds where there are seeds."""
-    if not seeds:
-        return per_bit
-    out = {}
-    for p in points:
-        v = [per_bit[k] for k in per_bit if k.startswith(p["name"] + "@seed-") and per_bit[k]]
-        out[p["name"]] = np.mean(np.array(v), 0).tolist() if v else None
-    return out
 
 
 def seed_stats(result: dict, metric: str = "add_s_recall") -> list[dict]:

@@ -138,7 +138,10 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
                    if add_s_objects == "models_info" else
                    "ZebraPose paper (zebrajax.formats.bop.DATASETS[...].symmetric_obj_ids)")
     if cfg.symmetry_aware_labels and add_s_objects == "paper":
-        canon = [o for o in per_obj if labels_symmetric(cfg, int(o)) and not per_obj[o]["symmetric"]]
+        # what symmetry-aware labels canonicalise: symmetries in models/models_info.json
+        info = bop.load_models_info(os.path.join(cfg.dataset_root, "models", "models_info.json"))
+        canon = [o for o in per_obj if int(o) in info and info[int(o)].is_symmetric
+                 and not per_obj[o]["symmetric"]]
         if canon:
             print(f"warning: objects {', '.join(canon)} were trained on canonical poses "
                   "(symmetry_aware_labels) but ADD(-S) scores them with plain ADD (the paper's "
@@ -172,13 +175,6 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         pictures.write_png(os.path.join(out_dir, "pictures", "per_bit_error.png"),
                    pictures.histogram_picture(np.mean(np.array(rates), 0)))
     return result
-
-
-def labels_symmetric(cfg, obj_id: int) -> bool:
-    """Whether ``models/models_info.json`` lists symmetries for the object (what
-    symmetry-aware labels canonicalise)."""
-    info = bop.load_models_info(os.path.join(cfg.dataset_root, "models", "models_info.json"))
-    return obj_id in info and info[obj_id].is_symmetric
 
 
 def bop19_pooled(items: list, chosen: targets_lib.Targets, objects) -> dict:
