@@ -33,6 +33,7 @@ Layer 2, data (grain; no jax):
   data/augment      the official colour augmentation
   data/transforms   grain transforms: raw sample -> network sample
   data/pipeline     indices, sources, the mixed-batch sampler, loaders
+  data/records      instance windows decoded once into memory-mapped stores (loader="records")
   data/prepare      make a dataset ready: synthesize, encode, render labels
 
 Layer 3, the model:

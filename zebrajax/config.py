@@ -24,6 +24,7 @@ import ml_collections
 OBJECTS_PER_NETWORK = ("one", "all")  # the values of objects_per_network
 ADD_S_OBJECTS = ("paper", "models_info")  # the values of add_s_objects
 OBJECT_SAMPLING = ("balanced", "proportional")  # the values of object_sampling
+LOADERS = ("decode", "records")  # the values of loader
 
 
 def base() -> ml_collections.ConfigDict:
@@ -76,6 +77,10 @@ def base() -> ml_collections.ConfigDict:
     # Decoded training samples kept in memory per worker (MB, 0 = none): decoding is most of a
     # sample's cost, so small datasets read many times (the quick start) load ~20x faster.
     c.loader_cache_mb = 0
+    # "decode": every sample decodes its image, masks and code map; "records": each instance's
+    # neighbourhood is decoded once into a memory-mapped store (zebrajax.data.records, built
+    # before training, resumable) and a sample is a read, the augmentation and a warp.
+    c.loader = "decode"
     c.prepare_labels = True  # encode the models and render missing code maps before training
     # ---- synthetic data (zebrajax.synthesize), made in dataset_root before training when
     # images > 0: training from a CAD model alone.
@@ -352,6 +357,8 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
     if cfg.object_sampling not in OBJECT_SAMPLING:
         raise ValueError(f"object_sampling must be one of {OBJECT_SAMPLING}, got "
                          f"{cfg.object_sampling!r}")
+    if cfg.get("loader", "decode") not in LOADERS:
+        raise ValueError(f"loader must be one of {LOADERS}, got {cfg.loader!r}")
     data_seed(cfg)
 
 

@@ -90,22 +90,38 @@ def motion_blur(img: np.ndarray, rng: np.random.Generator, k: int = 5) -> np.nda
 
 
 def coarse_dropout_mask(shape_hw: tuple[int, int], rng: np.random.Generator, p: float = 0.1,
-                        size_percent: float = 0.05, min_size: int = 3) -> np.ndarray:
+                        size_percent: float = 0.05, min_size: int = 3,
+                        frame: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """imgaug ``CoarseDropout``'s mask: a (max(int(H * size_percent), min_size),
     max(int(W * size_percent), min_size)) grid of cells, each dropped with probability p,
-    upscaled to (H, W) by nearest neighbour.  Returns (H, W) bool, True = dropped."""
+    upscaled to (H, W) by nearest neighbour.  Returns (H, W) bool, True = dropped.
+
+    ``frame = (x0, y0, W, H)``: the (h, w) image is the window at (x0, y0) of a W x H image.  The
+    grid is then the full image's (its cells cover the same pixels as there) and only the cells
+    the window meets are drawn, so the mask is distributed as the full image's mask cut to the
+    window.  OpenCV's nearest upscaling reads cell ``floor(x * ws / W)`` for pixel x.
+    """
     h, w = shape_hw
-    hs, ws = max(int(h * size_percent), min_size), max(int(w * size_percent), min_size)
-    cells = (rng.random((hs, ws)) < p).astype(np.uint8)
-    return cv2.resize(cells, (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    if frame is None:
+        hs, ws = max(int(h * size_percent), min_size), max(int(w * size_percent), min_size)
+        cells = (rng.random((hs, ws)) < p).astype(np.uint8)
+        return cv2.resize(cells, (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    x0, y0, W, H = (int(v) for v in frame)
+    hs, ws = max(int(H * size_percent), min_size), max(int(W * size_percent), min_size)
+    cx = np.minimum(((np.arange(x0, x0 + w) * ws) // W), ws - 1)
+    cy = np.minimum(((np.arange(y0, y0 + h) * hs) // H), hs - 1)
+    cells = rng.random((int(cy[-1] - cy[0]) + 1, int(cx[-1] - cx[0]) + 1)) < p
+    return cells[(cy - cy[0])[:, None], (cx - cx[0])[None, :]]
 
 
 def coarse_dropout(img: np.ndarray, rng: np.random.Generator, p: float = 0.1,
-                   size_percent: float = 0.05) -> np.ndarray:
-    """imgaug ``CoarseDropout(p, size_percent)`` (per_channel=False): dropped cells become 0."""
+                   size_percent: float = 0.05,
+                   frame: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """imgaug ``CoarseDropout(p, size_percent)`` (per_channel=False): dropped cells become 0
+    (``frame``: see :func:`coarse_dropout_mask`)."""
     img = _as_hwc(img)
     out = img.copy()
-    out[coarse_dropout_mask(img.shape[:2], rng, p, size_percent)] = 0
+    out[coarse_dropout_mask(img.shape[:2], rng, p, size_percent, frame=frame)] = 0
     return out
 
 
@@ -169,31 +185,41 @@ def linear_contrast(img: np.ndarray, rng: np.random.Generator, alpha=(0.5, 2.0),
     return _apply_tables(img, CONTRAST_CENTER + a[:, None] * (ramp - CONTRAST_CENTER))
 
 
-# (probability, op) in the official fixed order; ops take (img, rng).
+# (probability, op) in the official fixed order; ops take (img, rng, frame).
 COLOR_STEPS = (
-    (0.3, lambda im, r: salt_and_pepper(im, r, 0.05)),
-    (0.2, lambda im, r: motion_blur(im, r, 5)),
-    (0.4, lambda im, r: coarse_dropout(im, r, 0.1, 0.05)),
-    (0.5, lambda im, r: gaussian_blur(im, r, (0.0, 1.0))),
-    (0.5, lambda im, r: add(im, r, (-20, 20), per_channel=0.3)),
-    (0.4, lambda im, r: invert(im, r, 0.2, per_channel=1.0)),
-    (0.5, lambda im, r: multiply(im, r, (0.7, 1.4), per_channel=0.8)),
-    (0.5, lambda im, r: multiply(im, r, (0.7, 1.4), per_channel=0.0)),
-    (0.5, lambda im, r: linear_contrast(im, r, (0.5, 2.0), per_channel=0.3)),
+    (0.3, lambda im, r, f: salt_and_pepper(im, r, 0.05)),
+    (0.2, lambda im, r, f: motion_blur(im, r, 5)),
+    (0.4, lambda im, r, f: coarse_dropout(im, r, 0.1, 0.05, frame=f)),
+    (0.5, lambda im, r, f: gaussian_blur(im, r, (0.0, 1.0))),
+    (0.5, lambda im, r, f: add(im, r, (-20, 20), per_channel=0.3)),
+    (0.4, lambda im, r, f: invert(im, r, 0.2, per_channel=1.0)),
+    (0.5, lambda im, r, f: multiply(im, r, (0.7, 1.4), per_channel=0.8)),
+    (0.5, lambda im, r, f: multiply(im, r, (0.7, 1.4), per_channel=0.0)),
+    (0.5, lambda im, r, f: linear_contrast(im, r, (0.5, 2.0), per_channel=0.3)),
 )
 
 
 def color_augment(img_rgb_uint8: np.ndarray, rng: np.random.Generator,
-                  p: float = 0.8) -> np.ndarray:
+                  p: float = 0.8, frame: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """The reference's colour augmentation on the full image (before cropping).
 
     With probability ``p`` the sequence of :data:`COLOR_STEPS` runs, each step with its own
     probability, in the fixed order SaltAndPepper, MotionBlur, CoarseDropout, GaussianBlur, Add,
     Invert, Multiply (per channel 0.8), Multiply, LinearContrast.
 
+    On a window of the image (``frame = (x0, y0, W, H)``, an instance record's element) the
+    result is distributed as the full image's augmentation cut to the window, except within the
+    blurs' reach (4 px) of a window edge that is not an image edge, where the blurs reflect at
+    the window: the records keep :data:`zebrajax.data.records.MARGIN` pixels beyond any crop for
+    that.  The per-pixel and per-channel ops are the same; CoarseDropout keeps the full image's
+    grid (:func:`coarse_dropout_mask`); the rng draws fewer numbers (salt and pepper and the
+    dropout cells for the window only), so a sample differs from the full image's for the same
+    seed, not in distribution.
+
     Args:
       img_rgb_uint8: (H, W, C) uint8.
       rng: the sample's generator.
+      frame: None (a full image) or the window's (x0, y0) and the full image's (W, H).
 
     Returns:
       (H, W, C) uint8 (a new array; the input is not modified).
@@ -205,5 +231,5 @@ def color_augment(img_rgb_uint8: np.ndarray, rng: np.random.Generator,
         return img.copy()
     for prob, op in COLOR_STEPS:
         if rng.random() < prob:
-            out = op(out, rng)
+            out = op(out, rng, frame)
     return np.ascontiguousarray(out).reshape(shape)

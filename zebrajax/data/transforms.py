@@ -52,14 +52,18 @@ def crop_sample(element: dict, box, input_size: int, method: str) -> dict:
         img = np.repeat(img[:, :, None], 3, axis=2)
     h, w = img.shape[:2]
     out_size = input_size // 2
-    a_in, a_out = crop_affines(box, input_size, method, (w, h))
-    sample = {"image": warp_image(img, a_in, input_size)}
+    full_size, (ox, oy) = _frame(element)
+    a_in, a_out = crop_affines(box, input_size, method, full_size)
+    # A window's pixel (x, y) is the full image's (x + ox, y + oy): the warps take the crop
+    # affine composed with that shift (no-op for a full image).
+    w_in, w_out = (_from_window(a, ox, oy) for a in (a_in, a_out))
+    sample = {"image": warp_image(img, w_in, input_size)}
     for key, out_key, fill, dtype in _LABEL_FIELDS:
         if key in element:
             lab = np.asarray(element[key])
             if lab.shape != (h, w):
                 raise ValueError(f"{key} has shape {lab.shape}, the image is {(h, w)}")
-            sample[out_key] = warp_labels(lab.astype(dtype, copy=False), a_out, out_size,
+            sample[out_key] = warp_labels(lab.astype(dtype, copy=False), w_out, out_size,
                                           fill).astype(dtype, copy=False)
     sample["crop"] = a_out.astype(np.float32)
     sample["K"] = np.asarray(element["K"], np.float32).reshape(3, 3)
@@ -71,6 +75,30 @@ def crop_sample(element: dict, box, input_size: int, method: str) -> dict:
         if key in element:
             sample[key] = np.int32(element[key])  # int32: what jax keeps without x64
     return sample
+
+
+def _frame(element: dict) -> tuple[tuple[int, int], tuple[int, int]]:
+    """((W, H) of the full image, (x0, y0) of the element's image in it): an element of
+    :class:`zebrajax.data.records.RecordSource` holds a window of the image (``origin``,
+    ``image_size``), any other the full image."""
+    if "origin" in element:
+        W, H = (int(v) for v in element["image_size"])
+        ox, oy = (int(v) for v in element["origin"])
+        h, w = element["image"].shape[:2]
+        if not (0 <= ox and 0 <= oy and ox + w <= W and oy + h <= H):
+            raise ValueError(f"window at ({ox}, {oy}) of size {w}x{h} exceeds the {W}x{H} image")
+        return (W, H), (ox, oy)
+    h, w = element["image"].shape[:2]
+    return (w, h), (0, 0)
+
+
+def _from_window(A: np.ndarray, ox: int, oy: int) -> np.ndarray:
+    """The affine ``A`` (full image -> crop) applied to window coordinates (x + ox, y + oy)."""
+    if not (ox or oy):
+        return A
+    A = np.array(A, np.float64)
+    A[:, 2] += A[:, 0] * ox + A[:, 1] * oy
+    return A
 
 
 def _check_options(input_size: int, method: str) -> None:
@@ -130,7 +158,11 @@ class TrainTransform(grain.transforms.RandomMap):
         if img.ndim == 2:
             img = np.repeat(img[:, :, None], 3, axis=2)
         if self.augment_color:
-            img = color_augment(img, rng, self.color_p)
+            frame = None  # a full image; a record's window keeps the full image's dropout grid
+            if "origin" in element:
+                full_size, origin = _frame(element)
+                frame = (*origin, *full_size)
+            img = color_augment(img, rng, self.color_p, frame=frame)
         element["image"] = img
         if self.zoom_in:
             box = zoom_in_box(element["bbox_visib"], rng, self.zoom_scale, self.zoom_shift,

@@ -39,7 +39,7 @@ import numpy as np
 from tqdm import tqdm
 
 from zebrajax import config as config_lib
-from zebrajax.data import pipeline, prepare
+from zebrajax.data import pipeline, prepare, records
 from zebrajax.data.crops import check_method
 from zebrajax.data.transforms import TrainTransform
 from zebrajax.model import backbone, checkpoint, network, weights
@@ -91,9 +91,10 @@ def network_workdirs(cfg, workdir: str) -> list[tuple[str, tuple[int, ...]]]:
     return [(object_workdir(workdir, o), (o,)) for o in objects]
 
 
-def build_data(cfg, obj_ids):
+def build_data(cfg, obj_ids, progress: bool = True):
     """The infinite batch dataset (grain MapDataset, element k = batch k) of the objects
-    ``obj_ids``: one, or several (each split's rows mix them, by ``cfg.object_sampling``)."""
+    ``obj_ids``: one, or several (each split's rows mix them, by ``cfg.object_sampling``).
+    ``cfg.loader="records"`` builds (or finds) each instance-record store first."""
     root = cfg.dataset_root
     if not root or not os.path.isdir(root):
         raise FileNotFoundError(f"dataset_root {root!r} is not a folder (set dataset_root=...)")
@@ -101,12 +102,17 @@ def build_data(cfg, obj_ids):
     for split, n in zip(cfg.train_splits, cfg.split_batch):
         if n == 0:
             continue
-        per_object = [pipeline.BopSource(pipeline.index_split(
-            root, split, int(o), cfg.min_visib_fract, codes_dir=prepare.labels_dir(cfg, split)))
-            for o in obj_ids]
+        indexes = [pipeline.index_split(root, split, int(o), cfg.min_visib_fract,
+                                        codes_dir=prepare.labels_dir(cfg, split))
+                   for o in obj_ids]
+        if cfg.get("loader", "decode") == "records":
+            reach = records.Reach.from_config(cfg)
+            per_object = [records.source(ix, reach, cfg.net.bits, progress) for ix in indexes]
+        else:
+            per_object = [pipeline.BopSource(ix) for ix in indexes]
         source = (pipeline.ObjectsSource(per_object, cfg.object_sampling) if len(per_object) > 1
                   else per_object[0])
-        if cfg.loader_cache_mb > 0:
+        if cfg.loader_cache_mb > 0 and cfg.get("loader", "decode") == "decode":
             source = pipeline.CachedSource(source, cfg.loader_cache_mb / len(cfg.train_splits))
         sources.append(source)
         sizes.append(int(n))
