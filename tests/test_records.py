@@ -237,8 +237,8 @@ def test_new_labels_or_crop_settings_give_a_new_store(dataset, tmp_path):
 
 def test_codes_too_long_for_the_store_are_named(dataset):
     ix = data.index_split(dataset, "train_pbr", 1, 0.0)
-    with pytest.raises(ValueError, match=r"_codes.*does not fit 7 bits"):
-        records.build(ix, REACH, 7, progress=False)
+    with pytest.raises(ValueError, match=r"_codes.*does not fit 8 bits"):
+        records.build(ix, REACH, 8, progress=False)
 
 
 def test_reach_from_config():

@@ -18,8 +18,9 @@ Store layout (one folder per split, object and crop setting, ``{labels_dir}_reco
 - ``meta.json``: format version, fingerprint, sample count, ``done`` (instances written so
   far), code dtype;
 - ``windows.npy``: (n, 7) int64 rows ``x0, y0, w, h, pixel offset, image W, image H``;
-- ``rgb.u8`` (3 bytes per pixel), ``masks.u8`` (1 byte: bit 0 visible mask, bit 1 full mask),
-  ``codes.bin`` (code + 1, 0 = background, uint8 / uint16 / int32 by the code length).
+- ``rgb.u8`` (3 bytes per pixel), ``masks.u8`` (1 byte: bit 0 visible mask, bit 1 full mask,
+  bit 2 "has a code"), ``codes.bin`` (the code, uint8 / uint16 / uint32 by the code length: 4
+  to 7 bytes per pixel in all).
 
 The fingerprint hashes the index (ids, boxes), every source file's size and modification time,
 the crop settings that size the windows, and the format version: labels rendered again, another
@@ -91,11 +92,11 @@ def window(bbox_xywh, image_wh: tuple[int, int], reach: Reach, margin: int = MAR
 
 
 def _code_dtype(code_bits: int) -> np.dtype:
-    if code_bits <= 7:
+    if code_bits <= 8:
         return np.dtype(np.uint8)
-    if code_bits <= 15:
+    if code_bits <= 16:
         return np.dtype(np.uint16)
-    return np.dtype(np.int32)
+    return np.dtype(np.uint32)
 
 
 def _files(index: pipeline.SampleIndex, i: int) -> list[str]:
@@ -196,11 +197,14 @@ def build(index: pipeline.SampleIndex, reach: Reach, code_bits: int, progress: b
             H, W = e["image"].shape[:2]
             x0, y0, w, h = window(index.bbox_visib[i], (W, H), reach)
             sl = np.s_[y0:y0 + h, x0:x0 + w]
-            c = e["code_map"][sl].astype(np.int64) + 1
+            c = e["code_map"][sl]
             if c.max(initial=0) > top:
-                raise ValueError(f"{_files(index, i)[3]}: code {int(c.max()) - 1} does not fit "
+                raise ValueError(f"{_files(index, i)[3]}: code {int(c.max())} does not fit "
                                  f"{code_bits} bits (the records' code_bits)")
-            m = e["mask_visib"][sl].astype(np.uint8) | (e["mask"][sl].astype(np.uint8) << 1)
+            has_code = c >= 0
+            m = (e["mask_visib"][sl].astype(np.uint8) | (e["mask"][sl].astype(np.uint8) << 1)
+                 | (has_code.astype(np.uint8) << 2))
+            c = np.where(has_code, c, 0)
             files[0].write(np.ascontiguousarray(e["image"][sl]).tobytes())
             files[1].write(np.ascontiguousarray(m).tobytes())
             files[2].write(c.astype(code_dtype).tobytes())
@@ -277,7 +281,8 @@ class RecordSource:
         return {
             "image": np.array(rgb[3 * off:3 * (off + w * h)]).reshape(h, w, 3),
             "mask_visib": (m & 1).astype(bool), "mask": (m & 2).astype(bool),
-            "code_map": np.asarray(codes[off:off + w * h]).reshape(h, w).astype(np.int32) - 1,
+            "code_map": np.where(m & 4, np.asarray(codes[off:off + w * h]).reshape(h, w)
+                                 .astype(np.int32), np.int32(-1)),
             "origin": np.array([x0, y0], np.int32), "image_size": np.array([W, H], np.int32),
             "K": ix.K[i].copy(), "R": ix.R[i].copy(), "t": ix.t[i].copy(),
             "bbox_visib": ix.bbox_visib[i].copy(), "obj_id": ix.obj_id,
