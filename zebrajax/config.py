@@ -72,6 +72,9 @@ def base() -> ml_collections.ConfigDict:
     c.zoom_scale = (0.75, 1.25)  # the official aug_Bbox; times padding = the crop / box size
     c.zoom_shift = 0.25  # fraction of the box's width / height
     c.augment_color = True  # the reference's colour augmentation (p = 0.8)
+    # True: that augmentation runs in the jitted step on the crops (zebrajax.training.color), so
+    # the host loader only reads and warps; False: on the host, on the full image (the official).
+    c.augment_on_device = False
     c.input_bgr = False  # True: feed BGR like the official code (only for official weights)
     c.num_workers = 4  # loader worker processes (0 = in the main process)
     # Decoded training samples kept in memory per worker (MB, 0 = none): decoding is most of a

@@ -121,7 +121,7 @@ class TrainTransform(grain.transforms.RandomMap):
 
     def __init__(self, input_size: int, method: str, padding: float, augment_color: bool,
                  zoom_in: bool, zoom_scale: tuple[float, float], zoom_shift: float,
-                 color_p: float = 0.8):
+                 color_p: float = 0.8, color_on_device: bool = False):
         _check_options(input_size, method)
         if not (0 < zoom_scale[0] <= zoom_scale[1]) or not zoom_shift >= 0:
             raise ValueError(f"zoom_scale must be 0 < lo <= hi and zoom_shift >= 0, got "
@@ -134,6 +134,9 @@ class TrainTransform(grain.transforms.RandomMap):
         self.augment_color = bool(augment_color)
         self.zoom_in = bool(zoom_in)
         self.color_p = float(color_p)
+        # The colour augmentation left to the jitted step (zebrajax.training.color): the sample
+        # then carries "image_size", the full image's (W, H), beside its "crop".
+        self.color_on_device = bool(color_on_device)
 
     @classmethod
     def from_config(cls, cfg, **changes) -> "TrainTransform":
@@ -141,7 +144,8 @@ class TrainTransform(grain.transforms.RandomMap):
         ``augment_color``, ``zoom_*``), with ``changes`` to those keywords."""
         kw = dict(input_size=cfg.input_size, method=cfg.crop_method, padding=cfg.padding,
                   augment_color=cfg.augment_color, zoom_in=cfg.zoom_in,
-                  zoom_scale=tuple(cfg.zoom_scale), zoom_shift=float(cfg.zoom_shift))
+                  zoom_scale=tuple(cfg.zoom_scale), zoom_shift=float(cfg.zoom_shift),
+                  color_on_device=bool(cfg.get("augment_on_device", False)))
         return cls(**{**kw, **changes})
 
     @classmethod
@@ -157,7 +161,7 @@ class TrainTransform(grain.transforms.RandomMap):
         img = element["image"]
         if img.ndim == 2:
             img = np.repeat(img[:, :, None], 3, axis=2)
-        if self.augment_color:
+        if self.augment_color and not self.color_on_device:
             frame = None  # a full image; a record's window keeps the full image's dropout grid
             if "origin" in element:
                 full_size, origin = _frame(element)
@@ -169,13 +173,16 @@ class TrainTransform(grain.transforms.RandomMap):
                               padding=self.padding)
         else:
             box = pad_box(element["bbox_visib"], self.padding)
-        return crop_sample(element, box, self.input_size, self.method)
+        sample = crop_sample(element, box, self.input_size, self.method)
+        if self.color_on_device:
+            sample["image_size"] = np.asarray(_frame(element)[0], np.int32)
+        return sample
 
     def __repr__(self) -> str:
         return (f"TrainTransform(input_size={self.input_size}, method={self.method!r}, "
                 f"padding={self.padding}, augment_color={self.augment_color}, "
                 f"zoom_in={self.zoom_in}, zoom_scale={self.zoom_scale}, "
-                f"zoom_shift={self.zoom_shift})")
+                f"zoom_shift={self.zoom_shift}, color_on_device={self.color_on_device})")
 
 
 class EvalTransform(grain.transforms.Map):

@@ -219,7 +219,8 @@ def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = T
         it.set_state(data_state)
     step_fn = jax.jit(partial(train_step, net=network.make_net(cfg),
                               loss_cfg=LossConfig.from_config(cfg), tx=tx, bgr=cfg.input_bgr,
-                              seed=int(cfg.seed) + attempt, objects=obj_ids if multi else ()),
+                              seed=int(cfg.seed) + attempt, objects=obj_ids if multi else (),
+                              device_color=bool(cfg.augment_color and cfg.augment_on_device)),
                       donate_argnums=(0,), out_shardings=(repl, repl, repl))
     writer = logger.create(workdir, obj_ids if multi else None)
     bar = tqdm(total=cfg.num_steps, initial=start, desc=f"train {label}", unit="step",

@@ -7,11 +7,12 @@ import jax.numpy as jnp
 
 from zebrajax.model import losses
 from zebrajax.model.network import normalize_images, object_index
+from zebrajax.training import color
 from zebrajax.training.state import TrainState
 
 
 def train_step(state: TrainState, batch: dict, *, net, loss_cfg: losses.LossConfig, tx,
-               bgr: bool, seed: int = 0, objects: tuple = ()):
+               bgr: bool, seed: int = 0, objects: tuple = (), device_color: bool = False):
     """One step (jit it with the static keywords bound).  Returns (new state, metrics, finite
     flag: whether the loss and every gradient were finite).
 
@@ -20,8 +21,16 @@ def train_step(state: TrainState, batch: dict, *, net, loss_cfg: losses.LossConf
     one-object network.
 
     The "dropout" random stream (stochastic depth of the EfficientNet encoders) is a function
-    of ``seed`` and the step alone, so a resumed run draws what an uninterrupted one draws."""
-    x = normalize_images(batch["image"], bgr)
+    of ``seed`` and the step alone, so a resumed run draws what an uninterrupted one draws.
+
+    ``device_color``: the official colour augmentation runs here on the crops
+    (:mod:`zebrajax.training.color`, keyed by ``seed`` and the step), for batches whose host
+    transform left it out (``augment_on_device``; the batch carries ``image_size``)."""
+    images = batch["image"]
+    if device_color:
+        images = color.augment_batch(color.step_key(seed, state.step), images, batch["crop"],
+                                     batch["image_size"])
+    x = normalize_images(images, bgr)
     rng = jax.random.fold_in(jax.random.key(seed), state.step)
     index = object_index(batch["obj_id"], objects) if objects else None
 
