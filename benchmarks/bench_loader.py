@@ -81,7 +81,9 @@ def sample_costs(sources, transform, n: int) -> dict:
             frame = None
             if "origin" in e:
                 frame = (*e["origin"], *e["image_size"])
-            e = dict(e, image=augment.color_augment(e["image"], rng, transform.color_p, frame))
+            if not transform.color_on_device:
+                e = dict(e, image=augment.color_augment(e["image"], rng, transform.color_p,
+                                                        frame))
             t2 = time.perf_counter()
             crop_only.random_map(e, rng)
             t3 = time.perf_counter()
@@ -107,17 +109,40 @@ def run_world(root: str, args) -> dict:
     store_mb = sum(os.path.getsize(os.path.join(s.folder, f)) for s in rec_sources
                    for f in os.listdir(s.folder)) / 2**20
     boxes = np.concatenate([ix.bbox_visib[:, 2:].max(1) for ix in indexes])
-    paths = {"decode": [data.BopSource(ix) for ix in indexes], "records": rec_sources}
+    dev_tr = transforms.TrainTransform(**{**vars(tr), "color_on_device": True})
+    paths = {"decode": ([data.BopSource(ix) for ix in indexes], tr),
+             "records": (rec_sources, tr),
+             "records, colour on the device (host part)": (rec_sources, dev_tr)}
     sizes = [8, 24]
     rows, costs = [], {}
-    for name, sources in paths.items():
-        costs[name] = sample_costs(sources, tr, 30)
-        ds = data.make_train_dataset(sources, sizes, tr, seed=0)
+    for name, (sources, transform) in paths.items():
+        costs[name] = sample_costs(sources, transform, 30)
+        ds = data.make_train_dataset(sources, sizes, transform, seed=0)
         for w in args.workers:
             rows.append((name, w, measure(ds, w, args.batches, sum(sizes), args.prefetch)))
     return {"rows": rows, "costs": costs, "t_build": t_build, "t_records": t_records,
+            "device_ms": device_cost(ds),
             "store_mb": store_mb, "n": [len(ix) for ix in indexes],
             "box": np.percentile(boxes, [10, 50, 90])}
+
+
+def device_cost(ds) -> float:
+    """ms per batch of ``zebrajax.training.color.augment_batch`` on this machine's jax device
+    (the last dataset's batch 0, which carries ``image_size``), median of 5 after compiling."""
+    import jax
+
+    from zebrajax.training import color
+
+    b = ds[0]
+    fn = jax.jit(color.augment_batch)
+    args = (jax.random.key(0), b["image"], b["crop"], b["image_size"])
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return 1e3 * sorted(times)[2]
 
 
 def main():
@@ -156,6 +181,10 @@ def main():
             per = m["per_core"]
             print(f"| {name} | {w if w else '0 (in-process)'} | {m['rate']:.1f} | {per:.1f} "
                   f"| {math.ceil(1000 / per)} | {math.ceil(2000 / per)} | {m['startup']:.1f} |")
+        print()
+        print(f"The colour augmentation of one batch of 32 on the device "
+              f"(`training.color.augment_batch`, here {__import__('jax').devices()[0].platform}): "
+              f"{r['device_ms']:.0f} ms.")
         print()
         print("| loader | read, ms | colour augmentation, ms | zoom-in and crops, ms | total, ms "
               "| samples / s on one core |")

@@ -172,8 +172,10 @@ def _sample_kernel(kernel, kx, ky):
 
 
 def _filter(img, kernel2d):
-    """(S, S, 3) image convolved with a (2R+1, 2R+1) kernel per channel (reflect-101 border)."""
-    x = jnp.pad(img, ((RADIUS, RADIUS), (RADIUS, RADIUS), (0, 0)), mode="reflect")
+    """(S, S, 3) image correlated with a (kh, kw) kernel per channel (odd sides, reflect-101
+    border: OpenCV's filter2D)."""
+    ry, rx = kernel2d.shape[0] // 2, kernel2d.shape[1] // 2
+    x = jnp.pad(img, ((ry, ry), (rx, rx), (0, 0)), mode="reflect")
     k = jnp.broadcast_to(kernel2d[:, :, None, None], kernel2d.shape + (1, 3))
     out = jax.lax.conv_general_dilated(x[None], k, (1, 1), "VALID",
                                        dimension_numbers=("NHWC", "HWIO", "NHWC"),
@@ -195,7 +197,7 @@ def gaussian_blur(img, sigma, kx, ky):
         w = jnp.where(jnp.abs(d) <= 2.0 * k + 0.5, jnp.exp(-0.5 * (d / s) ** 2), 0.0)
         return w / jnp.sum(w)
 
-    out = jnp.round(_filter(img, jnp.outer(g1(ky), g1(kx))))
+    out = jnp.round(_filter(_filter(img, g1(ky)[:, None]), g1(kx)[None, :]))  # separable
     return jnp.where(sigma < 1e-3, img, out)
 
 
