@@ -18,23 +18,25 @@ Training adds the official colour augmentation and dynamic zoom-in.
 
 The network (issue 23, ``benchmarks/RESULTS.md``): EfficientNet-Lite0 from its ImageNet weights
 (``backbone_weights="package"``, the ``zebrajax[lite0]`` extra), the stem and stages 1-5 (the two
-widest tail stages cut: half the step time), ASPP 64, decoder 32, 80x80 crops, 8-bit codes, a head
-per object in one network for the 8 objects (``objects_per_network="all"``; it beat 8 per-object
-networks at equal budget in issue 22), Adam 1e-3 cosine for all layers, and the BCE mask loss (the
-official L1 one has a fixed point at an empty mask: ``benchmarks/mask_collapse.py``).  On the
-driller at equal CPU time (11.5 min) the ImageNet Lite0 network posed 19.8 % of the held-out
-synthetic instances against 1.2 % for the width-16 random-init network of issue 15 (coarse-bit
-error 0.10 against 0.19); the 8,000 steps are 1,000 per object, that comparison's budget.  The
-10 real images of ``../shared`` served as a small validation set in choosing the encoder and its
-learning rate.  ``net.encoder=resnet34 backbone_weights='' net.base_width=16 net.blocks=1,1,1,1
-optim.learning_rate=2e-3 num_steps=16000`` is the random-init recipe of issues 15 and 22.  Poses:
+widest tail stages cut: half the step time), ASPP 64, decoder 32, 80x80 crops, 8-bit codes, one
+network per object (``objects_per_network="one"``), 1,000 steps each, Adam 1e-3 cosine for all
+layers, and the BCE mask loss (the official L1 one has a fixed point at an empty mask:
+``benchmarks/mask_collapse.py``).  One network per object against one shared network for the 8
+(``objects_per_network=all num_steps=8000``, the same 1,000 steps per object and step time):
+held-out synthetic ADD(-S) 6.0 % against 3.3 %, AR_MSPD 0.372 against 0.239; on the 10 real
+images with detections AR_MSPD 0.357 against 0.251 and ADD(-S) 1.2 % against 3.9 % (1 target
+against 3 of 77: not told apart).  The shared network gives slightly better real masks (IoU 0.69
+against 0.65).  The 10 real images of ``../shared`` served as a small validation set in choosing
+the encoder, its learning rate and this per-object choice (with the synthetic split).
+``net.encoder=resnet34 backbone_weights='' net.base_width=16 net.blocks=1,1,1,1
+optim.learning_rate=2e-3 num_steps=2000`` is the random-init recipe of issue 15.  Poses:
 RANSAC/EPnP with a 2-output-cell threshold and an SQPnP refinement (chosen on the quick start's
 synthetic validation splits).
 
-Measured end to end (2026-12-18, 2 cores, 113 min): 3.9 % ADD(-S) on the 77 real targets of
-``../shared`` with detections, 3.3 % on the held-out synthetic scenes (benchmarks/RESULTS.md).
-On the driller, a network of its own (``objects_per_network=one num_steps=1000``) learnt the codes
-faster at the same steps per object; that 8-object run is the next measurement.
+Measured end to end (2026-12-21, 2 cores): synthesis 7 min, labels 2.5 min, 8 x 1,000 steps at
+0.46-0.49 s/step alone (about 9.5 min per object with compilation), about 85 min in all against
+a scaled budget of 152; 6.0 % ADD(-S) on the held-out synthetic scenes, 1.2 % / 3.8 % on the 77
+real targets of ``../shared`` with detections / ground-truth boxes (benchmarks/RESULTS.md).
 """
 
 import os
@@ -64,8 +66,8 @@ def get_config(arg=None):
     c.optim.learning_rate = 1e-3
     c.optim.schedule = "cosine"
     c.optim.warmup_steps = 50
-    c.objects_per_network = "all"
-    c.num_steps = 8_000  # 1,000 steps per object
+    c.objects_per_network = "one"
+    c.num_steps = 1_000  # per object
     c.checkpoint_every = 500
     c.log_every = 100
     c.pnp.threshold = 2.0

@@ -187,7 +187,7 @@ def build(index: pipeline.SampleIndex, reach: Reach, code_bits: int, progress: b
         f.truncate(pixels * b)
         f.seek(pixels * b)
         files.append(f)
-    top = np.iinfo(code_dtype).max
+    top = 2 ** int(code_bits) - 1
     start = int(meta["done"])
     bar = tqdm(total=n, initial=start, desc=f"records {index.split} obj {index.obj_id}",
                unit="inst", disable=not progress)
