@@ -78,12 +78,9 @@ def sample_costs(sources, transform, n: int) -> dict:
             t0 = time.perf_counter()
             e = src[i]
             t1 = time.perf_counter()
-            frame = None
-            if "origin" in e:
-                frame = (*e["origin"], *e["image_size"])
             if not transform.color_on_device:
                 e = dict(e, image=augment.color_augment(e["image"], rng, transform.color_p,
-                                                        frame))
+                                                        transforms.color_frame(e)))
             t2 = time.perf_counter()
             crop_only.random_map(e, rng)
             t3 = time.perf_counter()

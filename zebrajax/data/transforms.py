@@ -92,6 +92,15 @@ def _frame(element: dict) -> tuple[tuple[int, int], tuple[int, int]]:
     return (w, h), (0, 0)
 
 
+def color_frame(element: dict) -> tuple[int, int, int, int] | None:
+    """The ``frame`` of :func:`zebrajax.data.augment.color_augment` for an element: None for a
+    full image, (x0, y0, W, H) for a record's window (the full image's dropout grid)."""
+    if "origin" not in element:
+        return None
+    full_size, origin = _frame(element)
+    return (*origin, *full_size)
+
+
 def _from_window(A: np.ndarray, ox: int, oy: int) -> np.ndarray:
     """The affine ``A`` (full image -> crop) applied to window coordinates (x + ox, y + oy)."""
     if not (ox or oy):
@@ -162,11 +171,7 @@ class TrainTransform(grain.transforms.RandomMap):
         if img.ndim == 2:
             img = np.repeat(img[:, :, None], 3, axis=2)
         if self.augment_color and not self.color_on_device:
-            frame = None  # a full image; a record's window keeps the full image's dropout grid
-            if "origin" in element:
-                full_size, origin = _frame(element)
-                frame = (*origin, *full_size)
-            img = color_augment(img, rng, self.color_p, frame=frame)
+            img = color_augment(img, rng, self.color_p, frame=color_frame(element))
         element["image"] = img
         if self.zoom_in:
             box = zoom_in_box(element["bbox_visib"], rng, self.zoom_scale, self.zoom_shift,

@@ -119,12 +119,29 @@ def coarse_dropout(img, nb, W, H, seed, p: float = 0.1, size_percent: float = 0.
     return jnp.round(img * keep[..., None])
 
 
+def _bilinear(image, xs, ys):
+    """``image`` (h, w) sampled bilinearly at (xs, ys) (any shape), zero outside it: the four
+    source pixels of :func:`_neighbours`."""
+    h, w = image.shape
+    ix, iy, wt, inside = _neighbours(xs, ys, w, h)
+    vals = image[jnp.clip(iy, 0, h - 1), jnp.clip(ix, 0, w - 1)]
+    return jnp.sum(jnp.where(inside, wt * vals, 0.0), 0)
+
+
+def _normalised(m):
+    """``m`` / its sum, or the centred identity kernel where nothing is left."""
+    s = jnp.sum(m)
+    ident = jnp.zeros_like(m).at[m.shape[0] // 2, m.shape[1] // 2].set(1.0)
+    return jnp.where(s > 0, m / jnp.where(s > 0, s, 1.0), ident)
+
+
 def motion_kernel(angle_deg, direction, k: int = 5) -> jax.Array:
     """imgaug's MotionBlur kernel (k, k) as :func:`zebrajax.data.augment.motion_blur_kernel`:
     a vertical line of weights linspace((d + 1) / 2, 1 - (d + 1) / 2), rotated about the centre
     by bilinear sampling (OpenCV's warpAffine of getRotationMatrix2D), normalised."""
     dn = (direction + 1.0) / 2.0
     line = dn + (1.0 - 2.0 * dn) * jnp.arange(k, dtype=jnp.float32) / (k - 1)
+    src = jnp.zeros((k, k), jnp.float32).at[:, k // 2].set(line)
     c = (k - 1) / 2.0
     a = jnp.deg2rad(angle_deg)
     ca, sa = jnp.cos(a), jnp.sin(a)
@@ -133,42 +150,16 @@ def motion_kernel(angle_deg, direction, k: int = 5) -> jax.Array:
     # getRotationMatrix2D(angle) maps src -> dst; warpAffine samples src at M^-1 (dst).
     xs = ca * (X - c) - sa * (Y - c) + c
     ys = sa * (X - c) + ca * (Y - c) + c
-    # The source image: zeros except column k // 2 = line.
-    x0, y0 = jnp.floor(xs), jnp.floor(ys)
-    fx, fy = xs - x0, ys - y0
-
-    def src(xi, yi):
-        ok = (xi == k // 2) & (yi >= 0) & (yi <= k - 1)
-        return jnp.where(ok, line[jnp.clip(yi, 0, k - 1).astype(jnp.int32)], 0.0)
-
-    m = ((1 - fx) * (1 - fy) * src(x0, y0) + fx * (1 - fy) * src(x0 + 1, y0)
-         + (1 - fx) * fy * src(x0, y0 + 1) + fx * fy * src(x0 + 1, y0 + 1))
-    s = jnp.sum(m)
-    ident = jnp.zeros((k, k)).at[k // 2, k // 2].set(1.0)
-    return jnp.where(s > 0, m / jnp.where(s > 0, s, 1.0), ident)
+    return _normalised(_bilinear(src, xs, ys))
 
 
 def _sample_kernel(kernel, kx, ky):
     """A (k, k) full-pixel kernel as a (2R+1)^2 crop-pixel kernel: the bilinear interpolation of
     ``kernel`` at (du / kx, dv / ky), normalised."""
-    k = kernel.shape[0]
-    c = (k - 1) / 2.0
+    c = (kernel.shape[0] - 1) / 2.0
     d = jnp.arange(-RADIUS, RADIUS + 1, dtype=jnp.float32)
     DU, DV = jnp.meshgrid(d, d)
-    xs, ys = DU / kx + c, DV / ky + c
-    x0, y0 = jnp.floor(xs), jnp.floor(ys)
-    fx, fy = xs - x0, ys - y0
-
-    def at(xi, yi):
-        ok = (xi >= 0) & (xi <= k - 1) & (yi >= 0) & (yi <= k - 1)
-        return jnp.where(ok, kernel[jnp.clip(yi, 0, k - 1).astype(jnp.int32),
-                                    jnp.clip(xi, 0, k - 1).astype(jnp.int32)], 0.0)
-
-    m = ((1 - fx) * (1 - fy) * at(x0, y0) + fx * (1 - fy) * at(x0 + 1, y0)
-         + (1 - fx) * fy * at(x0, y0 + 1) + fx * fy * at(x0 + 1, y0 + 1))
-    s = jnp.sum(m)
-    ident = jnp.zeros_like(m).at[RADIUS, RADIUS].set(1.0)
-    return jnp.where(s > 0, m / jnp.where(s > 0, s, 1.0), ident)
+    return _normalised(_bilinear(kernel, DU / kx + c, DV / ky + c))
 
 
 def _filter(img, kernel2d):

@@ -99,20 +99,21 @@ def build_data(cfg, obj_ids, progress: bool = True):
     if not root or not os.path.isdir(root):
         raise FileNotFoundError(f"dataset_root {root!r} is not a folder (set dataset_root=...)")
     sources, sizes = [], []
+    use_records = cfg.get("loader", "decode") == "records"
     for split, n in zip(cfg.train_splits, cfg.split_batch):
         if n == 0:
             continue
         indexes = [pipeline.index_split(root, split, int(o), cfg.min_visib_fract,
                                         codes_dir=prepare.labels_dir(cfg, split))
                    for o in obj_ids]
-        if cfg.get("loader", "decode") == "records":
+        if use_records:
             reach = records.Reach.from_config(cfg)
             per_object = [records.source(ix, reach, cfg.net.bits, progress) for ix in indexes]
         else:
             per_object = [pipeline.BopSource(ix) for ix in indexes]
         source = (pipeline.ObjectsSource(per_object, cfg.object_sampling) if len(per_object) > 1
                   else per_object[0])
-        if cfg.loader_cache_mb > 0 and cfg.get("loader", "decode") == "decode":
+        if cfg.loader_cache_mb > 0 and not use_records:  # the records are read by memory map
             source = pipeline.CachedSource(source, cfg.loader_cache_mb / len(cfg.train_splits))
         sources.append(source)
         sizes.append(int(n))
