@@ -439,16 +439,19 @@ def _jax_layer_fns(kind, x, k, stride, dil, pad, g, impl):
             "dw": lambda: jax.block_until_ready(dk(x, k, g))}
 
 
-def bench_layers(size, B, reps, worker, torch_threads):
+def bench_layers(size, B, reps, worker, torch_threads, impls=("xla", "cpu")):
     do_torch = worker is not None
+    ref = impls[0]  # the shares are of this implementation's total
     cfg = load_cfg(size)
     shapes = conv_shapes(cfg)
     print(f"\n### {size} convolutions, batch {B}: median ms over {reps} interleaved reps "
           f"(XLA = autodiff of lax; cpu = zebrajax.cpu_conv; torch = aten, "
           f"{torch_threads if do_torch else 0} threads, own process)\n")
     cols = ["fwd", "dx", "dw"]
+    shown = tuple(impls) + (("torch",) if do_torch else ())
     head = "| layer (n) | GFLOP fwd | " + " | ".join(
-        f"{c} XLA | {c} cpu | {c} torch" for c in cols) + " | share of XLA total | share of cpu total |"
+        f"{c} {'XLA' if i == 'xla' else i}" for c in cols for i in shown) + " | " + " | ".join(
+        f"share of {'XLA' if i == 'xla' else i} total" for i in impls) + " |"
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     rng = np.random.default_rng(0)
@@ -463,8 +466,6 @@ def bench_layers(size, B, reps, worker, torch_threads):
         else:
             kshape = k + (cout, cin)
         kern = (rng.standard_normal(kshape) / np.sqrt(np.prod(kshape[:3]))).astype(np.float32)
-        f0 = _jax_layer_fns(kind, jnp.asarray(x), jnp.asarray(kern), stride, dil, pad, None,
-                            "xla")
         y = jax.eval_shape(
             _dw_fn(stride, dil, pad, "xla") if kind == "dw"
             else (lambda x, k: lax.conv_general_dilated(x, k, stride, pad, rhs_dilation=dil,
@@ -475,7 +476,7 @@ def bench_layers(size, B, reps, worker, torch_threads):
             jnp.asarray(x), jnp.asarray(kern))
         g = rng.standard_normal(y.shape, np.float32)
         fns = {}
-        for impl in ("xla", "cpu"):
+        for impl in impls:
             for c, f in _jax_layer_fns(kind, jnp.asarray(x), jnp.asarray(kern), stride, dil, pad,
                                        jnp.asarray(g), impl).items():
                 fns[(impl, c)] = f
@@ -499,28 +500,25 @@ def bench_layers(size, B, reps, worker, torch_threads):
             tot[impl][c] += n * v
         name = (f"{kind} {H}x{W}x{cin}->{cout} k{k[0]} s{stride[0]} d{dil[0]}")
         rows.append((name, n, gflop, t))
-    step_xla = sum(tot["xla"].values())
-    step_cpu = sum(tot["cpu"].values())
+    total = {i: sum(tot[i].values()) for i in impls}
     for name, n, gflop, t in rows:
         cells = []
         for c in cols:
-            for impl in ("xla", "cpu", "torch"):
+            for impl in shown:
                 cells.append(fmt(1e3 * t.get((impl, c), float("nan")), 1))
-        sx = n * sum(t[("xla", c)] for c in cols) / step_xla
-        sc = n * sum(t[("cpu", c)] for c in cols) / step_cpu
-        print(f"| {name} ({n}) | {gflop:.3f} | " + " | ".join(cells)
-              + f" | {100 * sx:.1f} % | {100 * sc:.1f} % |")
+        shares = [f"{100 * n * sum(t[(i, c)] for c in cols) / total[i]:.1f} %" for i in impls]
+        print(f"| {name} ({n}) | {gflop:.3f} | " + " | ".join(cells) + " | "
+              + " | ".join(shares) + " |")
     print()
     print("Sum over the network's convolutions (each shape x its count), ms:\n")
     print("| impl | fwd | dx | dw | total |")
     print("|---|---|---|---|---|")
-    for impl in ("xla", "cpu", "torch"):
-        if impl == "torch" and not do_torch:
-            continue
+    for impl in shown:
         d = tot[impl]
         print(f"| {impl} | {1e3 * d['fwd']:.1f} | {1e3 * d['dx']:.1f} | {1e3 * d['dw']:.1f} | "
               f"{1e3 * sum(d.values()):.1f} |")
-    print(f"\nconv fwd+bwd: cpu / XLA time = {step_cpu / step_xla:.2f}")
+    if "xla" in total and "cpu" in total:
+        print(f"\nconv fwd+bwd: cpu / XLA time = {total['cpu'] / total['xla']:.2f}")
     sys.stdout.flush()
 
 
@@ -537,6 +535,9 @@ def main():
     p.add_argument("--batch-lite0", type=int, default=16)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override for every size (repeatable)")
+    p.add_argument("--impls", default="xla,cpu",
+                   help="--layers: the JAX implementations timed (xla and/or cpu; cpu alone skips "
+                        "XLA's slow transposed-convolution kernel gradients at the paper's size)")
     p.add_argument("--torch-threads", type=int, default=2)
     p.add_argument("--channels-last", action="store_true", help="PyTorch in channels_last")
     p.add_argument("--no-torch", action="store_true")
@@ -561,7 +562,8 @@ def main():
             size, args.batch_paper)
         if args.layers:
             reps = args.reps or (2 if size == "paper" else 5)
-            bench_layers(size, B, reps, worker, args.torch_threads)
+            bench_layers(size, B, reps, worker, args.torch_threads,
+                         tuple(args.impls.split(",")))
         else:
             steps = args.steps or (2 if size == "paper" else 10)
             bench_network(size, B, steps, worker, args.channels_last)

@@ -22,12 +22,28 @@ Parts, each its own jitted function on the same random batch and state, run inte
 across the parts saves (negative) or costs.  Also prints XLA's cost analysis of the step (flops,
 bytes accessed) and the parameter count.  For the convolutions alone see
 ``benchmarks/bench_vs_torch.py --layers``.
+
+``--trace N``: N more steps under ``jax.profiler``; XLA:CPU records one event per executed
+HLO instruction (its "thunk": a convolution, a matrix product, a fusion), and each is classed by
+the compiled step's HLO text: convolutions, matrix products (cpu_conv's per-tap products and its
+1x1 convolutions), reductions (BatchNorm statistics and their gradients, the loss), data
+movement (copies, transposes, pads, slices, concatenations) and elementwise fusions, and by where
+in the program it comes from (a BatchNorm module: ``bn*``, ``*_bn``; the rest of the
+network; the loss and the optimizer; read from the instructions' ``op_name`` metadata, a
+fusion counted as BatchNorm where any of its parts is).  Prints seconds per step for each
+class and the 15 costliest instructions.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import glob
+import gzip
+import json
 import os
+import re
+import tempfile
 import pathlib
 import platform
 import statistics
@@ -57,12 +73,121 @@ def _batch(cfg, B: int) -> dict:
             "obj_id": jnp.full((B,), int(cfg.objects[0]), jnp.int32)}
 
 
+_INSTR = re.compile(r"^\s*(?:ROOT )?%(\S+) = (\S+?(?:\{[^}]*\})?) ([\w-]+)\((.*)$")
+_BN = re.compile(r"^(bn\w*|\w*_bn|BatchNorm\w*)$")  # the networks' BatchNorm module names
+_MOVE = {"copy", "transpose", "pad", "slice", "concatenate", "dynamic-slice",
+         "dynamic-update-slice", "reverse", "bitcast", "broadcast", "reshape", "parameter",
+         "constant", "tuple", "get-tuple-element", "iota"}
+
+
+def hlo_instructions(text: str) -> dict:
+    """{instruction name: (class, where, shape)} of a compiled module's HLO text."""
+    comps, cur, instrs = {}, None, {}
+    for line in text.splitlines():
+        m = re.match(r"^(?:ENTRY )?%(\S+) .*\{$", line)
+        if m and not line.startswith(" "):
+            cur = comps.setdefault(m.group(1), [])
+            continue
+        m = _INSTR.match(line)
+        if m and cur is not None:
+            name, shape, op, rest = m.groups()
+            calls = re.findall(r"calls=%([\w.-]+)", rest)
+            names = re.findall(r'op_name="([^"]*)"', rest)
+            cur.append((op, calls, names))
+            instrs[name] = (op, calls, names, shape)
+
+    def ops_of(comp, seen=()):
+        out, names = set(), []
+        for op, calls, nm in comps.get(comp, []):
+            out.add(op)
+            names += nm
+            for c in calls:
+                if c not in seen:
+                    o, n = ops_of(c, seen + (c,))
+                    out |= o
+                    names += n
+        return out, names
+
+    table = {}
+    for name, (op, calls, names, shape) in instrs.items():
+        ops, inner = {op}, list(names)
+        for c in calls:
+            o, n = ops_of(c)
+            ops |= o
+            inner += n
+        if "convolution" in ops:
+            cls = "convolution"
+        elif "dot" in ops:
+            cls = "matrix product"
+        elif "reduce" in ops or "reduce-window" in ops:
+            cls = "reduction"
+        elif ops - {"fusion"} <= _MOVE:
+            cls = "data movement"
+        else:
+            cls = "elementwise"
+        segments = {seg for n in inner for seg in n.split("/")}
+        if any(_BN.search(seg) for seg in segments):
+            where = "BatchNorm"
+        elif any("ZebraPoseNet" in n for n in inner):
+            where = "network (not BatchNorm)"
+        elif inner:
+            where = "loss, optimizer, step"
+        else:
+            where = "(no metadata)"
+        table[name] = (cls, where, shape)
+    return table
+
+
+def trace_step(compiled, args, n: int) -> tuple[dict, float]:
+    """{instruction name: total seconds per step} of ``n`` runs under the profiler, and the
+    wall time per step."""
+    with tempfile.TemporaryDirectory() as d:
+        jax.profiler.start_trace(d)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            jax.block_until_ready(compiled(*args))
+        wall = (time.perf_counter() - t0) / n
+        jax.profiler.stop_trace()
+        (path,) = glob.glob(os.path.join(d, "**", "*.trace.json.gz"), recursive=True)
+        with gzip.open(path) as f:
+            events = json.load(f)["traceEvents"]
+    per = collections.Counter()
+    for e in events:
+        if e.get("ph") == "X":
+            per[e["name"]] += e.get("dur", 0.0) * 1e-6 / n
+    return per, wall
+
+
+def print_trace(compiled, args, n: int) -> None:
+    table = hlo_instructions(compiled.as_text())
+    per, wall = trace_step(compiled, args, n)
+    rows = [(name, t) + table[name] for name, t in per.items() if name in table]
+    total = sum(r[1] for r in rows)
+    print(f"\n### The step's executed HLO instructions ({n} traced steps, {wall:.2f} s per step "
+          f"wall; instruction time summed {total:.2f} s: instructions may overlap on the "
+          "cores)\n")
+    by = collections.defaultdict(float)
+    for _, t, cls, where, _ in rows:
+        by[(cls, where)] += t
+    print("| class | where | s per step | share of instruction time |")
+    print("|---|---|---|---|")
+    for (cls, where), t in sorted(by.items(), key=lambda kv: -kv[1]):
+        print(f"| {cls} | {where} | {t:.3f} | {100 * t / total:.1f} % |")
+    print("\n| instruction | class | where | shape | s per step |")
+    print("|---|---|---|---|---|")
+    for name, t, cls, where, shape in sorted(rows, key=lambda r: -r[1])[:15]:
+        print(f"| {name} | {cls} | {where} | {shape.split('{')[0]} | {t:.3f} |")
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--config", default="ycbv", help="experiment name in experiments/")
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    p.add_argument("--trace", type=int, default=0, metavar="N",
+                   help="also trace N steps and class the time of every HLO instruction")
+    p.add_argument("--only-trace", action="store_true", help="skip the parts' timing")
     args = p.parse_args()
     cfg = config.load(str(EXP / f"{args.config}.py"), overrides=[*args.set, "objects_per_network=one"])
     cfg.backbone_weights = ""  # timing only: no weight files
@@ -110,6 +235,8 @@ def main():
         "Adam update": (jax.jit(adam), (grads, state.opt_state, state.params)),
         "finite check": (jax.jit(finite), (grads,)),
     }
+    if args.only_trace:
+        parts = {"step": parts["step"]}
     compiled, t_compile = {}, {}
     for name, (fn, a) in parts.items():
         t0 = time.perf_counter()
@@ -133,6 +260,10 @@ def main():
           f"{os.cpu_count()} cores, jax {jax.__version__}; medians of {args.reps} interleaved "
           f"reps.  XLA cost analysis of the step: {cost.get('flops', float('nan')) / 1e9:.1f} "
           f"GFLOP, {cost.get('bytes accessed', float('nan')) / 2**30:.2f} GiB accessed.")
+    if args.trace:
+        print_trace(compiled["step"], parts["step"][1], args.trace)
+    if args.only_trace:
+        return
     print()
     print("| part | s | share of the step | compile + first run, s |")
     print("|---|---|---|---|")

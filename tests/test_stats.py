@@ -59,3 +59,48 @@ def test_errors():
         stats.summary([1.0, float("nan")])
     with pytest.raises(ValueError, match="no common seeds"):
         stats.paired({0: 1.0}, {1: 1.0})
+
+
+def _brute_plateau(curve, full, tol):
+    """Independent: for each candidate start x, check every x' >= x by hand with the t table."""
+    xs = sorted(x for x in curve if x <= full)
+    seeds = sorted(curve[full])
+
+    def gap(x):
+        d = np.array([curve[x][s] - curve[full][s] for s in seeds])
+        if len(d) < 2:
+            return d.mean(), d.mean()
+        return d.mean(), d.mean() + T975[len(d) - 1] * d.std(ddof=1) / math.sqrt(len(d))
+
+    by_interval = min(x for x in xs if all(gap(y)[1] >= 0 for y in xs if y >= x))
+    by_mean = min(x for x in xs if all(gap(y)[0] >= -tol for y in xs if y >= x))
+    return by_interval, by_mean
+
+
+def test_plateau_against_a_brute_force():
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        n_seeds = int(rng.integers(1, 5))
+        full = int(rng.integers(3, 10))
+        knee = rng.uniform(1, full)
+        offset = rng.uniform(0, 0.3, n_seeds)  # the seed's effect, common to every x
+        curve = {x: {s: float(min(1.0, x / knee) * 0.6 + offset[s] + rng.normal(0, 0.01))
+                     for s in range(n_seeds)} for x in range(1, full + 1)}
+        pl = stats.plateau(curve, tol=0.01)
+        assert pl.full == full
+        assert (pl.from_interval, pl.from_mean) == _brute_plateau(curve, full, 0.01), trial
+        g = pl.gaps[1]
+        assert g.mean == pytest.approx(np.mean([curve[1][s] - curve[full][s]
+                                                for s in range(n_seeds)]), abs=1e-12)
+
+
+def test_plateau_reads_a_known_knee():
+    """A noiseless curve rising to 8 bits then flat: flat from 8; a dip at 10 moves it past 10."""
+    curve = {x: {s: 0.05 * min(x, 8) + 0.1 * s for s in range(3)} for x in range(2, 13)}
+    pl = stats.plateau(curve)
+    assert (pl.full, pl.from_interval, pl.from_mean) == (12, 8, 8)
+    curve[10] = {s: v - 0.03 - 0.001 * s for s, v in curve[12].items()}
+    assert stats.plateau(curve).from_interval == 11
+    assert stats.plateau(curve, tol=0.04).from_mean == 8  # the 3.1-point dip is within 4
+    with pytest.raises(ValueError, match="x=16"):
+        stats.plateau(curve, full=16)

@@ -230,6 +230,13 @@ def test_seeds_axis_stats_and_rerun(tmp_path):
             assert "vs_reference" not in e
     md = (wd / "results.md").read_text()
     assert "mean +- sd [95 % interval]" in md and "Paired difference from hier" in md
+    # Where the bits-used curve flattens: 4 bits paired by seed with the full 8.
+    assert set(res["plateaus"]) == {"hier", "bce"} and "curve flattens" in md
+    for point, pl in res["plateaus"].items():
+        d = np.array([val[(point, s, 4)] - val[(point, s, 8)] for s in (0, 1)])
+        assert pl["full"] == 8 and pl["gaps"]["4"]["mean"] == pytest.approx(d.mean(), abs=1e-12)
+        hi = d.mean() + 12.7062047 * d.std(ddof=1) / np.sqrt(2)
+        assert pl["from_interval"] == (4 if hi >= 0 else 8)
     # A rerun does no work and prints the same table.
     logs = {p: _lines(p) for p in wd.rglob("metrics.jsonl")}
     stamps = {p: os.path.getmtime(p) for p in wd.rglob("results.json") if "eval" in p.parts}

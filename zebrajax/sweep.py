@@ -221,6 +221,7 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
                                                     else per_bit)}}
     if seeds:
         result["seed_stats"] = seed_stats(result)
+        result["plateaus"] = plateaus(result)
     write_results(workdir, result)
     return result
 
@@ -243,6 +244,21 @@ def seed_stats(result: dict, metric: str = "add_s_recall") -> list[dict]:
             entry["vs_reference"] = {"reference": ref, **d.as_dict(),
                                      "verdict": stats.verdict(d, +1)}
         out.append(entry)
+    return out
+
+
+def plateaus(result: dict, tol: float = 0.01) -> dict:
+    """Per point read with several bit counts (first solver): the :func:`stats.plateau` of
+    ADD(-S) recall against bits used, each count paired by seed with the full code."""
+    s0, out = result["solvers"][0], {}
+    for p in result["points"]:
+        curve: dict = {}
+        for r in result["rows"]:
+            if r["point"] == p and r["solver"] == s0:
+                curve.setdefault(r["bits_used"], {})[r["seed"]] = r["add_s_recall"]
+        if len(curve) > 1:
+            full = max(r["bits"] for r in result["rows"] if r["point"] == p)
+            out[p] = stats.plateau(curve, full, tol).as_dict()
     return out
 
 
@@ -299,6 +315,18 @@ def seed_tables(result: dict) -> list[str]:
                 cells.append("-" if e is None else f"{100 * e['mean']:.1f}" + (
                     f" [{100 * e['lo']:.1f}, {100 * e['hi']:.1f}]" if e["n"] > 1 else ""))
             out.append(f"| {p} | " + " | ".join(cells) + " |")
+    if result.get("plateaus"):
+        out += ["", f"### Where the bits-used curve flattens ({s0}): each bit count paired by "
+                "seed with the full code", "", "| point | full code | flat from (95 % interval "
+                "of the gap reaches 0) | flat from (mean gap within "
+                f"{100 * next(iter(result['plateaus'].values()))['tol']:.0f} point) | gap one bit "
+                "before (mean [95 % interval]) |", "|---|---|---|---|---|"]
+        for p, pl in result["plateaus"].items():
+            before = pl["gaps"].get(str(pl["from_interval"] - 1))
+            gap = "-" if before is None else f"{100 * before['mean']:+.1f}" + (
+                f" [{100 * before['lo']:+.1f}, {100 * before['hi']:+.1f}]" if before["n"] > 1 else "")
+            out.append(f"| {p} | {pl['full']} | {pl['from_interval']} | {pl['from_mean']} | "
+                       f"{gap} |")
     return out
 
 
@@ -372,7 +400,11 @@ def _plots(workdir: str, result: dict) -> None:
                 m = np.array([100 * e["mean"] for _, e in es])
                 lo = np.array([100 * e["lo"] if e["n"] > 1 else 100 * e["mean"] for _, e in es])
                 hi = np.array([100 * e["hi"] if e["n"] > 1 else 100 * e["mean"] for _, e in es])
-                ax.errorbar(b, m, yerr=[m - lo, hi - m], fmt="o-", capsize=3, label=p)
+                line = ax.errorbar(b, m, yerr=[m - lo, hi - m], fmt="o-", capsize=3, label=p)
+                pl = result.get("plateaus", {}).get(p)
+                if pl and pl["from_interval"] < pl["full"]:
+                    ax.axvline(pl["from_interval"], ls="--", lw=1, color=line[0].get_color(),
+                               label=f"{p}: flat from {pl['from_interval']} bits")
             continue
         pr = sorted((r["bits_used"], r["add_s_recall"]) for r in result["rows"]
                     if r["point"] == p and r["solver"] == s0)

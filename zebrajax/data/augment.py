@@ -7,6 +7,8 @@ probabilities (:data:`COLOR_STEPS`), with imgaug's uint8 semantics.
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 
@@ -185,22 +187,48 @@ def linear_contrast(img: np.ndarray, rng: np.random.Generator, alpha=(0.5, 2.0),
     return _apply_tables(img, CONTRAST_CENTER + a[:, None] * (ramp - CONTRAST_CENTER))
 
 
+@dataclasses.dataclass(frozen=True)
+class ColorParams:
+    """The official colour augmentation's parameters (the reference's imgaug ``Sequential``), one
+    table for the host ops (:data:`COLOR_STEPS`) and the device ops (``training.color``)."""
+
+    p_all: float = 0.8  # the whole sequence runs with this probability
+    # each step's probability, in the official order (see COLOR_STEPS)
+    step_p: tuple[float, ...] = (0.3, 0.2, 0.4, 0.5, 0.5, 0.4, 0.5, 0.5, 0.5)
+    salt_p: float = 0.05  # SaltAndPepper(0.05)
+    motion_k: int = 5  # MotionBlur(k=5)
+    dropout_p: float = 0.1  # CoarseDropout(p=0.1, size_percent=0.05)
+    dropout_size: float = 0.05
+    blur_sigma: tuple[float, float] = (0.0, 1.0)  # GaussianBlur((0, 1))
+    add: tuple[int, int] = (-20, 20)  # Add((-20, 20), per_channel=0.3)
+    add_per_channel: float = 0.3
+    invert_p: float = 0.2  # Invert(0.2, per_channel=True)
+    invert_per_channel: float = 1.0
+    multiply: tuple[float, float] = (0.7, 1.4)  # Multiply((0.7, 1.4), per_channel=0.8), then 0.0
+    multiply_per_channel: tuple[float, float] = (0.8, 0.0)
+    contrast: tuple[float, float] = (0.5, 2.0)  # LinearContrast((0.5, 2.0), per_channel=0.3)
+    contrast_per_channel: float = 0.3
+
+
+OFFICIAL_COLOR = ColorParams()
+_C = OFFICIAL_COLOR
+
 # (probability, op) in the official fixed order; ops take (img, rng, frame).
-COLOR_STEPS = (
-    (0.3, lambda im, r, f: salt_and_pepper(im, r, 0.05)),
-    (0.2, lambda im, r, f: motion_blur(im, r, 5)),
-    (0.4, lambda im, r, f: coarse_dropout(im, r, 0.1, 0.05, frame=f)),
-    (0.5, lambda im, r, f: gaussian_blur(im, r, (0.0, 1.0))),
-    (0.5, lambda im, r, f: add(im, r, (-20, 20), per_channel=0.3)),
-    (0.4, lambda im, r, f: invert(im, r, 0.2, per_channel=1.0)),
-    (0.5, lambda im, r, f: multiply(im, r, (0.7, 1.4), per_channel=0.8)),
-    (0.5, lambda im, r, f: multiply(im, r, (0.7, 1.4), per_channel=0.0)),
-    (0.5, lambda im, r, f: linear_contrast(im, r, (0.5, 2.0), per_channel=0.3)),
-)
+COLOR_STEPS = tuple(zip(_C.step_p, (
+    lambda im, r, f: salt_and_pepper(im, r, _C.salt_p),
+    lambda im, r, f: motion_blur(im, r, _C.motion_k),
+    lambda im, r, f: coarse_dropout(im, r, _C.dropout_p, _C.dropout_size, frame=f),
+    lambda im, r, f: gaussian_blur(im, r, _C.blur_sigma),
+    lambda im, r, f: add(im, r, _C.add, per_channel=_C.add_per_channel),
+    lambda im, r, f: invert(im, r, _C.invert_p, per_channel=_C.invert_per_channel),
+    lambda im, r, f: multiply(im, r, _C.multiply, per_channel=_C.multiply_per_channel[0]),
+    lambda im, r, f: multiply(im, r, _C.multiply, per_channel=_C.multiply_per_channel[1]),
+    lambda im, r, f: linear_contrast(im, r, _C.contrast, per_channel=_C.contrast_per_channel),
+)))
 
 
 def color_augment(img_rgb_uint8: np.ndarray, rng: np.random.Generator,
-                  p: float = 0.8, frame: tuple[int, int, int, int] | None = None) -> np.ndarray:
+                  p: float = OFFICIAL_COLOR.p_all, frame: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """The reference's colour augmentation on the full image (before cropping).
 
     With probability ``p`` the sequence of :data:`COLOR_STEPS` runs, each step with its own

@@ -71,3 +71,48 @@ def verdict(diff: Summary, claimed_sign: int = 1) -> str:
     if hi < 0:
         return "reversed"
     return "cannot be told apart"
+
+
+@dataclasses.dataclass(frozen=True)
+class Plateau:
+    """Where a curve over an ordered axis (ADD(-S) against bits used) flattens: ``gaps[x]`` is the
+    paired difference curve[x] - curve[full] over seeds; ``from_interval`` the smallest x from
+    which every gap's 95 % interval reaches 0 (no point from x on can be told from the full
+    code), ``from_mean`` the smallest x from which every mean gap is within ``tol`` of it."""
+
+    full: int
+    from_interval: int
+    from_mean: int
+    tol: float
+    gaps: dict  # {x: Summary}
+
+    def as_dict(self) -> dict:
+        return {"full": self.full, "from_interval": self.from_interval,
+                "from_mean": self.from_mean, "tol": self.tol,
+                "gaps": {str(x): s.as_dict() for x, s in sorted(self.gaps.items())}}
+
+
+def plateau(curve: Mapping[int, Mapping], full: int | None = None, tol: float = 0.01,
+            level: float = 0.95) -> Plateau:
+    """:class:`Plateau` of ``curve`` ({x: {seed: value}}), against ``curve[full]`` (default: the
+    largest x).  A gap with one seed has no interval: it counts as reaching 0 where its value
+    does."""
+    xs = sorted(curve)
+    if not xs:
+        raise ValueError("an empty curve has no plateau")
+    full = xs[-1] if full is None else full
+    if full not in curve:
+        raise ValueError(f"the curve has no point at x={full} (it has {xs})")
+    gaps = {x: paired(curve[full], curve[x], level) for x in xs if x <= full}
+
+    def start(ok) -> int:
+        first = full
+        for x in reversed([x for x in xs if x <= full]):
+            if not ok(gaps[x]):
+                break
+            first = x
+        return first
+
+    reaches = start(lambda g: (g.mean if g.n < 2 else g.hi) >= 0.0)
+    near = start(lambda g: g.mean >= -tol)
+    return Plateau(full, reaches, near, tol, gaps)

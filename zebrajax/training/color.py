@@ -30,8 +30,7 @@ import numpy as np
 from zebrajax.data import augment as host
 
 RADIUS = 10  # the crop-space blur kernels' radius (21 taps)
-_P_ALL = 0.8
-_STEP_P = tuple(p for p, _ in host.COLOR_STEPS)  # the 9 op probabilities, official order
+_C = host.OFFICIAL_COLOR  # the parameters, shared with the host ops
 
 
 def _hash(x: jax.Array) -> jax.Array:
@@ -93,7 +92,7 @@ def _neighbours(x, y, W, H):
 # --------------------------------------------------------------------------------------------
 
 
-def salt_and_pepper(img, nb, W, seed, p: float = 0.05):
+def salt_and_pepper(img, nb, W, seed, p: float = _C.salt_p):
     """Each full-image pixel is salt with probability p; value 255 * Beta(0.5, 0.5) rounded
     (the arcsine law: sin^2(pi u / 2))."""
     ix, iy, w, inside = nb
@@ -105,7 +104,8 @@ def salt_and_pepper(img, nb, W, seed, p: float = 0.05):
     return jnp.round(img * (1.0 - ws)[..., None] + vs[..., None])
 
 
-def coarse_dropout(img, nb, W, H, seed, p: float = 0.1, size_percent: float = 0.05):
+def coarse_dropout(img, nb, W, H, seed, p: float = _C.dropout_p,
+                   size_percent: float = _C.dropout_size):
     """Full-image grid cells (as :func:`zebrajax.data.augment.coarse_dropout_mask`: cell
     floor(x ws / W)) dropped with probability p; a crop pixel keeps the weight of its source
     pixels outside dropped cells."""
@@ -175,7 +175,8 @@ def _filter(img, kernel2d):
 
 
 def motion_blur(img, angle, direction, kx, ky):
-    return jnp.round(_filter(img, _sample_kernel(motion_kernel(angle, direction), kx, ky)))
+    kernel = motion_kernel(angle, direction, _C.motion_k)
+    return jnp.round(_filter(img, _sample_kernel(kernel, kx, ky)))
 
 
 def gaussian_blur(img, sigma, kx, ky):
@@ -213,27 +214,30 @@ def augment_one(key, img, crop, image_size):
     nb = _neighbours(x, y, W, H)
     ks = jax.random.split(key, 12)
     gates = jax.random.uniform(ks[0], (10,))
-    on = gates[0] < _P_ALL
-    fire = [on & (gates[1 + i] < p) for i, p in enumerate(_STEP_P)]
+    on = gates[0] < _C.p_all
+    fire = [on & (gates[1 + i] < p) for i, p in enumerate(_C.step_p)]
     seed = jax.random.bits(ks[1], (), jnp.uint32)
     im = img.astype(jnp.float32)
-    im = jnp.where(fire[0], salt_and_pepper(im, nb, W, seed), im)
+    im = jnp.where(fire[0], salt_and_pepper(im, nb, W, seed, _C.salt_p), im)
     angle = jax.random.uniform(ks[2], (), minval=0.0, maxval=360.0)
     direction = jax.random.uniform(ks[3], (), minval=-1.0, maxval=1.0)
     im = jnp.where(fire[1], motion_blur(im, angle, direction, kx, ky), im)
-    im = jnp.where(fire[2], coarse_dropout(im, nb, W, H, seed), im)
-    sigma = jax.random.uniform(ks[4], (), minval=0.0, maxval=1.0)
+    im = jnp.where(fire[2], coarse_dropout(im, nb, W, H, seed, _C.dropout_p, _C.dropout_size), im)
+    sigma = jax.random.uniform(ks[4], (), minval=_C.blur_sigma[0], maxval=_C.blur_sigma[1])
     im = jnp.where(fire[3], gaussian_blur(im, sigma, kx, ky), im)
-    add = _channel_draw(ks[5], 0.3, lambda k, s: jax.random.randint(k, s, -20, 21)
-                        .astype(jnp.float32))
+    add = _channel_draw(ks[5], _C.add_per_channel, lambda k, s: jax.random.randint(
+        k, s, _C.add[0], _C.add[1] + 1).astype(jnp.float32))
     im = jnp.where(fire[4], _u8(im + add), im)
-    flip = jax.random.uniform(ks[6], (3,)) < 0.2  # Invert(0.2, per_channel=1.0)
+    flip = jax.random.uniform(ks[6], (3,)) < _C.invert_p  # per channel (invert_per_channel 1)
     im = jnp.where(fire[5], jnp.where(flip, 255.0 - im, im), im)
-    mul1 = _channel_draw(ks[7], 0.8, lambda k, s: jax.random.uniform(k, s, minval=0.7, maxval=1.4))
+    mul1 = _channel_draw(ks[7], _C.multiply_per_channel[0], lambda k, s: jax.random.uniform(
+        k, s, minval=_C.multiply[0], maxval=_C.multiply[1]))
     im = jnp.where(fire[6], _u8(im * mul1), im)
-    mul2 = jax.random.uniform(ks[8], (), minval=0.7, maxval=1.4)
+    # the second Multiply: per_channel 0, one value for the three channels
+    mul2 = jax.random.uniform(ks[8], (), minval=_C.multiply[0], maxval=_C.multiply[1])
     im = jnp.where(fire[7], _u8(im * mul2), im)
-    a = _channel_draw(ks[9], 0.3, lambda k, s: jax.random.uniform(k, s, minval=0.5, maxval=2.0))
+    a = _channel_draw(ks[9], _C.contrast_per_channel, lambda k, s: jax.random.uniform(
+        k, s, minval=_C.contrast[0], maxval=_C.contrast[1]))
     c = float(host.CONTRAST_CENTER)
     im = jnp.where(fire[8], _u8(c + a * (im - c)), im)
     return jnp.clip(im, 0, 255).astype(jnp.uint8)
