@@ -289,7 +289,10 @@ def random_batch(cfg, B, seed=0):
 
 
 def jax_runners(cfg, batch_np, impl):
-    """The train step and forward with ``net.conv_impl = impl`` ("xla" or "cpu")."""
+    """The train step and forward with ``net.conv_impl = impl`` ("xla" or "cpu"; "cpu-noflat":
+    cpu_conv without its flat-window stride-1 products, the implementation before them)."""
+    noflat = impl == "cpu-noflat"
+    impl = "cpu" if noflat else impl
     cfg = config.restore({**cfg.to_dict(), "net": {**cfg.net, "conv_impl": impl}})
     tx = train_state.make_optimizer(cfg)
     net = network.make_net(cfg)
@@ -300,8 +303,13 @@ def jax_runners(cfg, batch_np, impl):
     fwd = jax.jit(lambda v, x: net.apply(v, x, train=False))
     x = network.normalize_images(batch["image"])
     t0 = time.perf_counter()
-    step_c = step.lower(state, batch).compile()
-    fwd_c = fwd.lower({"params": state.params, "batch_stats": state.batch_stats}, x).compile()
+    waste = cpu_conv.FLAT_MAX_WASTE
+    cpu_conv.FLAT_MAX_WASTE = 0.0 if noflat else waste  # read while tracing
+    try:
+        step_c = step.lower(state, batch).compile()
+        fwd_c = fwd.lower({"params": state.params, "batch_stats": state.batch_stats}, x).compile()
+    finally:
+        cpu_conv.FLAT_MAX_WASTE = waste
     t_compile = time.perf_counter() - t0
     box = {"state": state}
 
@@ -331,7 +339,7 @@ def fmt(v, d=2):
     return "-" if v is None or v != v else f"{v:.{d}f}"
 
 
-def bench_network(size, B, steps, worker, channels_last):
+def bench_network(size, B, steps, worker, channels_last, impls=("xla", "cpu")):
     do_torch = worker is not None
     cfg = load_cfg(size)
     batch = random_batch(cfg, B)
@@ -341,7 +349,7 @@ def bench_network(size, B, steps, worker, channels_last):
           f"{tuple(cfg.net.blocks)}, decoder {cfg.net.decoder_width or 4 * cfg.net.base_width}, "
           f"{cfg.net.bits} bits, batch {B}, {steps} timed steps (median, interleaved)\n", flush=True)
     steps_fns, fwd_fns, compile_s = {}, {}, {}
-    for impl in ("xla", "cpu"):
+    for impl in impls:
         s, f, c = jax_runners(cfg, batch, impl)
         steps_fns[f"jax_{impl}"], fwd_fns[f"jax_{impl}"], compile_s[impl] = s, f, c
     if do_torch:
@@ -354,6 +362,7 @@ def bench_network(size, B, steps, worker, channels_last):
     print("| variant | train img/s | train step s | forward img/s | compile s |")
     print("|---|---|---|---|---|")
     names = {"jax_xla": "zebrajax, XLA convs", "jax_cpu": "zebrajax, cpu_conv",
+             "jax_cpu-noflat": "zebrajax, cpu_conv without flat windows",
              "torch": f"PyTorch twin ({info['threads']} threads"
                       f"{', channels_last' if channels_last else ''})" if do_torch else ""}
     for k in steps_fns:
@@ -362,11 +371,19 @@ def bench_network(size, B, steps, worker, channels_last):
               f"{fmt(c, 1)} |")
     print()
     for label, rate, bold in (("train", ips, "**"), ("forward", fps, "")):
-        line = f"- {label}: cpu_conv / XLA = {bold}{rate['jax_cpu'] / rate['jax_xla']:.2f}x{bold}"
+        parts = []
+        if "jax_xla" in rate and "jax_cpu" in rate:
+            parts.append(f"cpu_conv / XLA = {bold}{rate['jax_cpu'] / rate['jax_xla']:.2f}x{bold}")
+        if "jax_cpu-noflat" in rate and "jax_cpu" in rate:
+            parts.append(f"cpu_conv / without flat windows = "
+                         f"{rate['jax_cpu'] / rate['jax_cpu-noflat']:.2f}x")
         if do_torch:
-            line += (f"; PyTorch / XLA = {rate['torch'] / rate['jax_xla']:.2f}x; PyTorch / "
-                     f"cpu_conv = {bold}{rate['torch'] / rate['jax_cpu']:.2f}x{bold}")
-        print(line)
+            for k in rate:
+                if k.startswith("jax"):
+                    parts.append(f"{names[k]} / PyTorch = "
+                                 f"{bold if k == 'jax_cpu' else ''}{rate[k] / rate['torch']:.2f}x"
+                                 f"{bold if k == 'jax_cpu' else ''}")
+        print(f"- {label}: " + "; ".join(parts))
     sys.stdout.flush()
 
 
@@ -536,8 +553,8 @@ def main():
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override for every size (repeatable)")
     p.add_argument("--impls", default="xla,cpu",
-                   help="--layers: the JAX implementations timed (xla and/or cpu; cpu alone skips "
-                        "XLA's slow transposed-convolution kernel gradients at the paper's size)")
+                   help="the JAX implementations timed: xla, cpu, cpu-noflat (network mode), "
+                        "comma-separated; without xla the paper size skips XLA's 67 s step")
     p.add_argument("--torch-threads", type=int, default=2)
     p.add_argument("--channels-last", action="store_true", help="PyTorch in channels_last")
     p.add_argument("--no-torch", action="store_true")
@@ -566,7 +583,8 @@ def main():
                          tuple(args.impls.split(",")))
         else:
             steps = args.steps or (2 if size == "paper" else 10)
-            bench_network(size, B, steps, worker, args.channels_last)
+            bench_network(size, B, steps, worker, args.channels_last,
+                          tuple(args.impls.split(",")))
     if worker is not None:
         worker.close()
 
