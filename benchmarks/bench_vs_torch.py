@@ -289,10 +289,10 @@ def random_batch(cfg, B, seed=0):
 
 
 def jax_runners(cfg, batch_np, impl):
-    """The train step and forward with ``net.conv_impl = impl`` ("xla" or "cpu"; "cpu-noflat":
-    cpu_conv without its flat-window stride-1 products, the implementation before them)."""
-    noflat = impl == "cpu-noflat"
-    impl = "cpu" if noflat else impl
+    """The train step and forward with ``net.conv_impl = impl`` ("xla" or "cpu"; "cpu-nosplit":
+    cpu_conv without its batch chunks for large tensors, ``SPLIT_BYTES = 0``, as before them)."""
+    nosplit = impl == "cpu-nosplit"
+    impl = "cpu" if nosplit else impl
     cfg = config.restore({**cfg.to_dict(), "net": {**cfg.net, "conv_impl": impl}})
     tx = train_state.make_optimizer(cfg)
     net = network.make_net(cfg)
@@ -303,13 +303,13 @@ def jax_runners(cfg, batch_np, impl):
     fwd = jax.jit(lambda v, x: net.apply(v, x, train=False))
     x = network.normalize_images(batch["image"])
     t0 = time.perf_counter()
-    waste = cpu_conv.FLAT_MAX_WASTE
-    cpu_conv.FLAT_MAX_WASTE = 0.0 if noflat else waste  # read while tracing
+    split = cpu_conv.SPLIT_BYTES
+    cpu_conv.SPLIT_BYTES = 0 if nosplit else split  # read while tracing
     try:
         step_c = step.lower(state, batch).compile()
         fwd_c = fwd.lower({"params": state.params, "batch_stats": state.batch_stats}, x).compile()
     finally:
-        cpu_conv.FLAT_MAX_WASTE = waste
+        cpu_conv.SPLIT_BYTES = split
     t_compile = time.perf_counter() - t0
     box = {"state": state}
 
@@ -362,7 +362,7 @@ def bench_network(size, B, steps, worker, channels_last, impls=("xla", "cpu")):
     print("| variant | train img/s | train step s | forward img/s | compile s |")
     print("|---|---|---|---|---|")
     names = {"jax_xla": "zebrajax, XLA convs", "jax_cpu": "zebrajax, cpu_conv",
-             "jax_cpu-noflat": "zebrajax, cpu_conv without flat windows",
+             "jax_cpu-nosplit": "zebrajax, cpu_conv without batch chunks",
              "torch": f"PyTorch twin ({info['threads']} threads"
                       f"{', channels_last' if channels_last else ''})" if do_torch else ""}
     for k in steps_fns:
@@ -374,9 +374,9 @@ def bench_network(size, B, steps, worker, channels_last, impls=("xla", "cpu")):
         parts = []
         if "jax_xla" in rate and "jax_cpu" in rate:
             parts.append(f"cpu_conv / XLA = {bold}{rate['jax_cpu'] / rate['jax_xla']:.2f}x{bold}")
-        if "jax_cpu-noflat" in rate and "jax_cpu" in rate:
-            parts.append(f"cpu_conv / without flat windows = "
-                         f"{rate['jax_cpu'] / rate['jax_cpu-noflat']:.2f}x")
+        if "jax_cpu-nosplit" in rate and "jax_cpu" in rate:
+            parts.append(f"cpu_conv / without batch chunks = "
+                         f"{rate['jax_cpu'] / rate['jax_cpu-nosplit']:.2f}x")
         if do_torch:
             for k in rate:
                 if k.startswith("jax"):
@@ -553,7 +553,7 @@ def main():
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override for every size (repeatable)")
     p.add_argument("--impls", default="xla,cpu",
-                   help="the JAX implementations timed: xla, cpu, cpu-noflat (network mode), "
+                   help="the JAX implementations timed: xla, cpu, cpu-nosplit (network mode), "
                         "comma-separated; without xla the paper size skips XLA's 67 s step")
     p.add_argument("--torch-threads", type=int, default=2)
     p.add_argument("--channels-last", action="store_true", help="PyTorch in channels_last")

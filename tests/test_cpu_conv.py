@@ -173,56 +173,6 @@ def test_forced_implementations_match(kernel_grad, input_grad):
                 np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * float(jnp.max(abs(a))))
 
 
-FLAT_CASES = [  # stride 1: (x shape, kernel shape, padding, dilation)
-    ((2, 9, 9, 5), (3, 3, 5, 7), ((1, 1), (1, 1)), (1, 1)),
-    ((2, 16, 12, 4), (3, 3, 4, 6), ((2, 2), (2, 2)), (2, 2)),
-    ((2, 10, 11, 3), (5, 5, 3, 4), ((2, 2), (2, 2)), (1, 1)),
-    ((1, 12, 12, 3), (3, 3, 3, 2), ((0, 2), (1, 0)), (1, 1)),  # asymmetric
-    ((2, 12, 9, 3), (3, 5, 3, 2), ((1, 1), (2, 2)), (1, 1)),  # non-square kernel
-    ((2, 13, 13, 3), (3, 3, 3, 4), ((0, 0), (0, 0)), (1, 1)),  # no padding
-    ((2, 8, 8, 5), (3, 3, 5, 4), ((6, 6), (6, 6)), (6, 6)),  # dilation beyond the map: trimmed
-]
-
-
-def test_flat_windows_match_autodiff(monkeypatch):
-    """forward / input grad / kernel grad "flat" (contiguous row windows) against lax's autodiff
-    in float64, on every stride-1 geometry (the waste limit lifted so these small maps take the
-    flat path; that they do is asserted)."""
-    monkeypatch.setattr(cpu_conv, "FLAT_MAX_WASTE", 100.0)
-    rng = np.random.default_rng(2)
-    conv = functools.partial(cpu_conv.conv_general_dilated, kernel_grad="flat",
-                             input_grad="flat", forward="flat")
-    taken = []
-    for xs, ks, p, d in FLAT_CASES:
-        spec = cpu_conv._Spec(xs[1:3], ks[:2], (1, 1), p, d)
-        taken.append(cpu_conv._flat_ok(cpu_conv._trim(spec)[0]))
-        with jax.enable_x64(True):
-            x = jnp.asarray(rng.standard_normal(xs))
-            k = jnp.asarray(rng.standard_normal(ks))
-            f0 = lambda x, k: lax.conv_general_dilated(  # noqa: E731
-                x, k, (1, 1), p, rhs_dilation=d, dimension_numbers=NHWC)
-            f1 = lambda x, k: conv(x, k, (1, 1), p, rhs_dilation=d, dimension_numbers=NHWC)  # noqa
-            g = jnp.asarray(rng.standard_normal(jax.eval_shape(f0, x, k).shape))
-            both = jax.jit(lambda x, k, g: [(y,) + vjp(g) for y, vjp in (jax.vjp(f, x, k)
-                                                                      for f in (f0, f1))])
-            r0, r1 = both(x, k, g)
-            for name, a, b in zip(("forward", "input grad", "kernel grad"), r0, r1):
-                assert a.shape == b.shape, (name, xs, ks)
-                np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * float(jnp.max(abs(a))),
-                                           err_msg=f"{name} {xs} {ks} {p} {d}")
-    assert all(taken)
-
-
-def test_flat_windows_only_where_the_padded_grid_is_small():
-    ok = lambda hw, k, p, d: cpu_conv._flat_ok(cpu_conv._Spec(hw, k, (1, 1), p, d))  # noqa
-    assert ok((128, 128), (3, 3), ((1, 1), (1, 1)), (1, 1))  # 130^2 / 128^2 = 1.03
-    assert ok((32, 32), (3, 3), ((1, 1), (1, 1)), (1, 1))  # 1.13
-    assert not ok((16, 16), (3, 3), ((1, 1), (1, 1)), (1, 1))  # 1.27
-    assert not ok((32, 32), (3, 3), ((12, 12), (12, 12)), (12, 12))  # the ASPP: 3.1
-    assert not cpu_conv._flat_ok(cpu_conv._Spec((64, 64), (3, 3), (2, 2), ((1, 1),) * 2, (1, 1)))
-    assert not ok((64, 64), (1, 1), ((0, 0), (0, 0)), (1, 1))
-
-
 def test_unsupported_layouts_fall_back_to_lax():
     x = jnp.ones((2, 3, 8, 8))
     k = jnp.ones((4, 3, 3, 3))
@@ -351,3 +301,33 @@ def test_one_training_step_equals_xla(size, extra):
             assert max(np.abs(x).max(), np.abs(y).max()) <= 1e-3 * top, name
             continue
         assert float(np.abs(x - y).max()) <= 1e-5 * float(np.abs(x).max()), name
+
+
+def test_batch_chunks_of_large_tensors(monkeypatch):
+    """SPLIT_BYTES: a convolution whose tensors exceed it runs on batch chunks; forward, input
+    and kernel gradients equal lax's autodiff (float64, 1e-12), for a stride-1, a strided and a
+    transposed convolution; the chunking rule itself by hand."""
+    monkeypatch.setattr(cpu_conv, "SPLIT_BYTES", 3 * 8 * 8 * 5 * 8)  # 3 samples of 8x8x5 f64
+    assert cpu_conv._batch_chunks(7, 8 * 8 * 5 * 8) == [(0, 3), (3, 6), (6, 7)]
+    assert cpu_conv._batch_chunks(3, 8 * 8 * 5 * 8) == [(0, 3)]
+    assert cpu_conv._batch_chunks(2, 10**9) == [(0, 1), (1, 2)]
+    rng = np.random.default_rng(4)
+    with jax.enable_x64(True):
+        x = jnp.asarray(rng.standard_normal((7, 8, 8, 5)))
+        for k_shape, s, p, transpose in [((3, 3, 5, 6), (1, 1), ((1, 1), (1, 1)), False),
+                                         ((3, 3, 5, 6), (2, 2), ((1, 1), (1, 1)), False),
+                                         ((3, 3, 4, 5), (2, 2), ((1, 2), (1, 2)), True)]:
+            k = jnp.asarray(rng.standard_normal(k_shape))
+            if transpose:
+                f0 = lambda x, k: lax.conv_transpose(x, k, s, p, transpose_kernel=True)  # noqa
+                f1 = lambda x, k: cpu_conv.conv_transpose(  # noqa: E731
+                    x, k, s, p, transpose_kernel=True)
+            else:
+                f0 = lambda x, k: lax.conv_general_dilated(  # noqa: E731
+                    x, k, s, p, dimension_numbers=NHWC)
+                f1 = lambda x, k: cpu_conv.conv_general_dilated(  # noqa: E731
+                    x, k, s, p, dimension_numbers=NHWC)
+            g = jnp.asarray(rng.standard_normal(jax.eval_shape(f0, x, k).shape))
+            r0, r1 = [(y,) + vjp(g) for y, vjp in (jax.vjp(f, x, k) for f in (f0, f1))]
+            for a, b in zip(r0, r1):
+                np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * float(jnp.max(abs(a))))

@@ -62,9 +62,8 @@ class _Spec:
     dilation: tuple[int, int]
     precision: Any = None
     preferred_element_type: Any = None
-    kernel_grad: str = "auto"  # "auto" | "taps" | "flat" | "xla"
-    input_grad: str = "auto"  # "auto" | "col2im" | "flat" | "xla"
-    forward: str = "auto"  # "auto" | "flat" | "xla"
+    kernel_grad: str = "auto"  # "auto" | "taps" | "xla"
+    input_grad: str = "auto"  # "auto" | "col2im" | "xla"
 
     @property
     def out_hw(self) -> tuple[int, int]:
@@ -127,91 +126,40 @@ def _is_1x1(spec: _Spec) -> bool:
     return spec.k_hw == (1, 1)
 
 
-# --- flat windows: stride-1 convolutions as k*k products over contiguous row windows ----------
-#
-# With the padded input flattened to rows (N * Hp * Wp, C), the input pixel a tap (i, j) reads
-# for output pixel (b, y, x) is row p + off(i, j), p = (b Hp + y) Wp + x, off = i dh Wp + j dw:
-# every tap is one contiguous window of rows, so y = sum over taps of window(i, j) K[i, j] needs
-# no strided copies.  The outputs are computed on the padded grid (rows p with y >= Ho or
-# x >= Wo are junk and cropped), Hp Wp / (Ho Wo) times the work: used where that is small.
-
-FLAT_MAX_WASTE = 1.25
-
-
-def _flat_ok(spec: _Spec) -> bool:
-    """Stride 1, a kernel larger than 1x1 and a padded grid at most FLAT_MAX_WASTE times the
-    output's."""
-    if spec.strides != (1, 1) or _is_1x1(spec):
-        return False
-    (ph, qh), (pw, qw) = spec.padding
-    hp, wp = spec.in_hw[0] + ph + qh, spec.in_hw[1] + pw + qw
-    ho, wo = spec.out_hw
-    return hp * wp <= FLAT_MAX_WASTE * ho * wo
-
-
-def _flat_rows(x, spec: _Spec):
-    """(padded input as (rows, C), Hp, Wp, number of rows every tap window covers, offsets)."""
-    xp = _pad_input(x, spec)
-    n, hp, wp, c = xp.shape
-    (dh, dw), (kh, kw) = spec.dilation, spec.k_hw
-    offs = [i * dh * wp + j * dw for i in range(kh) for j in range(kw)]
-    return xp.reshape(n * hp * wp, c), hp, wp, n * hp * wp - offs[-1], offs
-
-
-def _flat_forward(x, k, spec: _Spec):
-    flat, hp, wp, rows, offs = _flat_rows(x, spec)
-    c, o = x.shape[3], k.shape[3]
-    kk = k.reshape(-1, c, o)
-    acc = None
-    for t, off in enumerate(offs):
-        part = _dot(lax.slice(flat, (off, 0), (off + rows, c)), kk[t], 1, spec)
-        acc = part if acc is None else acc + part
-    acc = lax.pad(acc, jnp.zeros((), acc.dtype), ((0, flat.shape[0] - rows, 0), (0, 0, 0)))
-    ho, wo = spec.out_hw
-    return acc.reshape(x.shape[0], hp, wp, o)[:, :ho, :wo]
-
-
-def _flat_grad_kernel(x, dy, spec: _Spec):
-    """dK[i, j] = window(i, j)^T dy, dy placed on the padded grid (zeros in the junk rows)."""
-    flat, hp, wp, rows, offs = _flat_rows(x, spec)
-    c, o = x.shape[3], dy.shape[3]
-    ho, wo = spec.out_hw
-    dyp = lax.pad(dy, jnp.zeros((), dy.dtype), ((0, 0, 0), (0, hp - ho, 0), (0, wp - wo, 0),
-                                                (0, 0, 0))).reshape(-1, o)[:rows]
-    parts = [lax.dot_general(lax.slice(flat, (off, 0), (off + rows, c)), dyp,
-                             (((0,), (0,)), ((), ())), precision=spec.precision,
-                             preferred_element_type=spec.preferred_element_type)
-             for off in offs]
-    return jnp.stack(parts).reshape(spec.k_hw + (c, o))
-
-
-def _flat_grad_input(dy, k, spec: _Spec, x_shape):
-    """For stride 1 the input gradient is the convolution of dy with the flipped, transposed
-    kernel and padding d (k - 1) - p: a flat-window forward."""
-    (dh, dw), (kh, kw) = spec.dilation, spec.k_hw
-    (ph, qh), (pw, qw) = spec.padding
-    adj = dataclasses.replace(
-        spec, in_hw=spec.out_hw,
-        padding=((dh * (kh - 1) - ph, dh * (kh - 1) - qh), (dw * (kw - 1) - pw, dw * (kw - 1) - qw)))
-    assert adj.out_hw == tuple(x_shape[1:3]), (spec, adj, x_shape)
-    return _flat_forward(dy, jnp.swapaxes(k[::-1, ::-1], 2, 3), adj)
-
-
 # --- the three pieces -------------------------------------------------------------------------
 
 
-def _forward_impl(spec: _Spec) -> str:
-    if spec.forward != "auto":
-        return spec.forward
-    return "xla"
+# XLA:CPU's convolutions slow down on tensors much larger than the caches: at the paper's
+# decoder (4 x 128 x 128 x 256, 64 MiB) the forward and the input gradient ran at 139-140
+# GFLOP/s, one sample at a time at 159-172 (benchmarks/RESULTS.md, issue 26).  Convolutions whose
+# input or output exceeds SPLIT_BYTES are run on batch chunks of at most that size.
+SPLIT_BYTES = 32 * 2**20
+
+
+def _batch_chunks(n: int, per_sample_bytes: int) -> list[tuple[int, int]]:
+    """[(start, stop)] splitting a batch of n so that each chunk holds at most SPLIT_BYTES (at
+    least one sample); one chunk where the whole batch fits or SPLIT_BYTES is 0."""
+    if SPLIT_BYTES <= 0 or n * per_sample_bytes <= SPLIT_BYTES:
+        return [(0, n)]
+    per = max(1, SPLIT_BYTES // per_sample_bytes)
+    return [(i, min(n, i + per)) for i in range(0, n, per)]
+
+
+def _split_batch(f, a, out_sample_bytes: int):
+    """f(a) computed on batch chunks of ``a`` (see SPLIT_BYTES) and concatenated."""
+    n = a.shape[0]
+    per = max(int(a.size // n) * a.dtype.itemsize, out_sample_bytes)
+    chunks = _batch_chunks(n, per)
+    if len(chunks) == 1:
+        return f(a)
+    return jnp.concatenate([f(a[i:j]) for i, j in chunks], axis=0)
 
 
 def _forward(x, k, spec: _Spec):
     if _is_1x1(spec):
         return _dot(_taps(x, spec)[0], k[0, 0], 1, spec)
-    if _forward_impl(spec) == "flat" and _flat_ok(spec):
-        return _flat_forward(x, k, spec)
-    return _lax_conv(x, k, spec)
+    out_bytes = spec.out_hw[0] * spec.out_hw[1] * k.shape[3] * x.dtype.itemsize
+    return _split_batch(lambda xs: _lax_conv(xs, k, spec), x, out_bytes)
 
 
 def _lax_conv(x, k, spec: _Spec):
@@ -237,10 +185,7 @@ def _grad_kernel(x, dy, spec: _Spec, kernel_dtype):
     """dL/dK (kh, kw, C, O)."""
     kh, kw = spec.k_hw
     c, o = x.shape[3], dy.shape[3]
-    impl = _kernel_grad_impl(spec, c, o, x.shape[0])
-    if impl == "flat" and _flat_ok(spec):
-        return _flat_grad_kernel(x, dy, spec).astype(kernel_dtype)
-    if impl == "xla":
+    if _kernel_grad_impl(spec, c, o, x.shape[0]) == "xla":
         k_aval = jax.ShapeDtypeStruct((kh, kw, c, o), kernel_dtype)
         (dk,) = jax.linear_transpose(lambda k: _lax_conv(x, k, spec), k_aval)(dy)
         return dk
@@ -266,11 +211,13 @@ def _grad_input(dy, k, spec: _Spec, x_shape, x_dtype):
         impl = "col2im" if _is_1x1(spec) else "xla"
     if impl == "col2im":
         return _grad_input_col2im(dy, k, spec, x_shape).astype(x_dtype)
-    if impl == "flat" and _flat_ok(spec):
-        return _flat_grad_input(dy, k, spec, x_shape).astype(x_dtype)
-    x_aval = jax.ShapeDtypeStruct(x_shape, x_dtype)
-    (dx,) = jax.linear_transpose(lambda x: _lax_conv(x, k, spec), x_aval)(dy)
-    return dx
+    in_bytes = x_shape[1] * x_shape[2] * x_shape[3] * jnp.dtype(x_dtype).itemsize
+
+    def transpose(dys):
+        aval = jax.ShapeDtypeStruct((dys.shape[0],) + tuple(x_shape[1:]), x_dtype)
+        return jax.linear_transpose(lambda x: _lax_conv(x, k, spec), aval)(dys)[0]
+
+    return _split_batch(transpose, dy, in_bytes)
 
 
 def _grad_input_col2im(dy, k, spec: _Spec, x_shape):
@@ -344,8 +291,7 @@ def conv_general_dilated(lhs, rhs, window_strides: Sequence[int], padding,
                          rhs_dilation: Sequence[int] | None = None, dimension_numbers=None,
                          feature_group_count: int = 1, batch_group_count: int = 1,
                          precision=None, preferred_element_type=None, *,
-                         kernel_grad: str = "auto", input_grad: str = "auto",
-                         forward: str = "auto"):
+                         kernel_grad: str = "auto", input_grad: str = "auto"):
     """``lax.conv_general_dilated`` with the XLA:CPU-friendly backward pass (module docstring).
 
     Handled: 2-D, NHWC / HWIO / NHWC (Flax ``nn.Conv``'s layout), ``lhs_dilation`` 1, one
@@ -355,10 +301,7 @@ def conv_general_dilated(lhs, rhs, window_strides: Sequence[int], padding,
 
     ``kernel_grad``: "auto" (default: matrix products for 1x1 kernels and for wide layers on
     large maps, else XLA's), "taps" or "xla"; ``input_grad``: "auto" (col2im for 1x1 kernels
-    and strides > 1, else XLA's transposed convolution), "col2im" or "xla"; ``forward``:
-    "auto", "flat" or "xla".  "flat" (any of the three): stride-1 convolutions as k*k matrix
-    products over contiguous row windows of the flattened padded input (no strided copies),
-    where the padded grid is at most FLAT_MAX_WASTE times the output; elsewhere "auto".
+    and strides > 1, else XLA's transposed convolution), "col2im" or "xla".
     """
     if (not _is_nhwc(lhs, rhs, dimension_numbers) or feature_group_count != 1
             or batch_group_count != 1 or any(d != 1 for d in _pairs(lhs_dilation))
@@ -373,7 +316,7 @@ def conv_general_dilated(lhs, rhs, window_strides: Sequence[int], padding,
         padding = lax.padtype_to_pads(lhs.shape[1:3], k_eff, strides, padding)
     padding = tuple((int(lo), int(hi)) for lo, hi in padding)
     spec = _Spec(tuple(lhs.shape[1:3]), tuple(rhs.shape[:2]), strides, padding, dilation,
-                 precision, preferred_element_type, kernel_grad, input_grad, forward)
+                 precision, preferred_element_type, kernel_grad, input_grad)
     if min(spec.out_hw) < 1:
         return lax.conv_general_dilated(lhs, rhs, strides, padding, rhs_dilation=dilation,
                                         dimension_numbers=NHWC, precision=precision,
