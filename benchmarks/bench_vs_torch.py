@@ -458,7 +458,6 @@ def _jax_layer_fns(kind, x, k, stride, dil, pad, g, impl):
 
 def bench_layers(size, B, reps, worker, torch_threads, impls=("xla", "cpu")):
     do_torch = worker is not None
-    ref = impls[0]  # the shares are of this implementation's total
     cfg = load_cfg(size)
     shapes = conv_shapes(cfg)
     print(f"\n### {size} convolutions, batch {B}: median ms over {reps} interleaved reps "

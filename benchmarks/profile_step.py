@@ -42,11 +42,11 @@ import glob
 import gzip
 import json
 import os
-import re
-import tempfile
 import pathlib
 import platform
+import re
 import statistics
+import tempfile
 import time
 from functools import partial
 
@@ -243,13 +243,13 @@ def main():
         compiled[name] = fn.lower(*a).compile()
         jax.block_until_ready(compiled[name](*a))  # warm-up
         t_compile[name] = time.perf_counter() - t0
+    reps = 0 if args.only_trace else args.reps  # --only-trace: the trace times the step
     times = {name: [] for name in parts}
-    for _ in range(args.reps):
+    for _ in range(reps):
         for name, (_, a) in parts.items():
             t0 = time.perf_counter()
             jax.block_until_ready(compiled[name](*a))
             times[name].append(time.perf_counter() - t0)
-    med = {n: statistics.median(t) for n, t in times.items()}
     cost = compiled["step"].cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
     n_params = sum(int(np.prod(v.shape)) for v in jax.tree.leaves(state.params))
@@ -257,13 +257,15 @@ def main():
     print(f"config {args.config} ({' '.join(args.set) or 'as is'}): input {cfg.input_size}, "
           f"encoder {cfg.net.encoder}, {cfg.net.bits} bits, conv_impl {cfg.net.conv_impl}, batch "
           f"{args.batch}, {n_params / 1e6:.1f} M params; {dev.platform}, {platform.machine()}, "
-          f"{os.cpu_count()} cores, jax {jax.__version__}; medians of {args.reps} interleaved "
-          f"reps.  XLA cost analysis of the step: {cost.get('flops', float('nan')) / 1e9:.1f} "
+          f"{os.cpu_count()} cores, jax {jax.__version__}; "
+          f"{f'medians of {reps} interleaved reps' if reps else 'parts not timed (--only-trace)'}"
+          f".  XLA cost analysis of the step: {cost.get('flops', float('nan')) / 1e9:.1f} "
           f"GFLOP, {cost.get('bytes accessed', float('nan')) / 2**30:.2f} GiB accessed.")
     if args.trace:
         print_trace(compiled["step"], parts["step"][1], args.trace)
     if args.only_trace:
         return
+    med = {n: statistics.median(t) for n, t in times.items()}
     print()
     print("| part | s | share of the step | compile + first run, s |")
     print("|---|---|---|---|")

@@ -324,7 +324,8 @@ def seed_tables(result: dict) -> list[str]:
         for p, pl in result["plateaus"].items():
             before = pl["gaps"].get(str(pl["from_interval"] - 1))
             gap = "-" if before is None else f"{100 * before['mean']:+.1f}" + (
-                f" [{100 * before['lo']:+.1f}, {100 * before['hi']:+.1f}]" if before["n"] > 1 else "")
+                f" [{100 * before['lo']:+.1f}, {100 * before['hi']:+.1f}]"
+                if before["n"] > 1 else "")
             out.append(f"| {p} | {pl['full']} | {pl['from_interval']} | {pl['from_mean']} | "
                        f"{gap} |")
     return out

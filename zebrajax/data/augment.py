@@ -228,7 +228,8 @@ COLOR_STEPS = tuple(zip(_C.step_p, (
 
 
 def color_augment(img_rgb_uint8: np.ndarray, rng: np.random.Generator,
-                  p: float = OFFICIAL_COLOR.p_all, frame: tuple[int, int, int, int] | None = None) -> np.ndarray:
+                  p: float = OFFICIAL_COLOR.p_all,
+                  frame: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """The reference's colour augmentation on the full image (before cropping).
 
     With probability ``p`` the sequence of :data:`COLOR_STEPS` runs, each step with its own
