@@ -80,7 +80,7 @@ def test_sweep_trains_points_evaluates_and_collects(tmp_path):
     full = json.loads((wd / "radix-2" / "eval" / "ransac_epnp_bits8" / "results.json").read_text())
     collected = json.loads((wd / "results.json").read_text())["per_bit_error"]["radix-2"]
     np.testing.assert_allclose(collected, full["objects"]["1"]["per_bit_error"])
-    for png in ("bits_used.png", "bit_errors.png"):
+    for png in ("bits_used.png", "bit_errors.png", "points.png"):
         img = cv2.imread(str(wd / png))
         assert img is not None and img.shape[0] > 100 and img.std() > 0
     # Re-running trains nothing and evaluates nothing again; a new solver only evaluates.

@@ -28,8 +28,9 @@ to a finished sweep, which then trains only the new ones.
 Results: ``{workdir}/results.md`` (tables shaped like the paper's: rows = points, columns =
 solvers; rows = points, columns = bits used; error rate per bit position), ``results.csv`` (one
 row per point x seed x solver x bits used) and the plots ``bits_used.png`` (ADD(-S) vs bits
-used, with the seeds' 95 % intervals) and ``bit_errors.png`` (error rate per bit position, the
-paper's Fig. 4c).
+used, with the seeds' 95 % intervals), ``bit_errors.png`` (error rate per bit position, the
+paper's Fig. 4c) and ``points.png`` (ADD(-S) per point and solver at the full code, the seeds'
+intervals and every seed as a dot: the paper's Table 1 as a figure).
 """
 
 from __future__ import annotations
@@ -431,6 +432,46 @@ def _plots(workdir: str, result: dict) -> None:
     fig.tight_layout()
     fig.savefig(os.path.join(workdir, "bit_errors.png"))
     plt.close(fig)
+    _points_plot(plt, workdir, result)
+
+
+def _points_plot(plt, workdir: str, result: dict) -> None:
+    """``points.png``: ADD(-S) per point and solver at each point's full code (the paper's
+    Table 1 as a figure): the mean over seeds with its 95 % interval, and every seed as a dot."""
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    solvers, points = result["solvers"], result["points"]
+    width = 0.8 / max(len(solvers), 1)
+    for j, s in enumerate(solvers):
+        xs, ms, lo, hi = [], [], [], []
+        for i, p in enumerate(points):
+            vals = [(r["bits_used"], r["seed"], r["add_s_recall"]) for r in result["rows"]
+                    if r["point"] == p and r["solver"] == s]
+            if not vals:
+                continue
+            full = max(b for b, _, _ in vals)
+            per_seed = [100 * a for b, _, a in vals if b == full]
+            x = i + (j - (len(solvers) - 1) / 2) * width
+            ax.plot([x] * len(per_seed), per_seed, ".", color="0.5", ms=5, zorder=1)
+            st = stats.summary([v / 100 for v in per_seed])
+            xs.append(x)
+            ms.append(100 * st.mean)
+            lo.append(100 * st.lo if st.n > 1 else 100 * st.mean)
+            hi.append(100 * st.hi if st.n > 1 else 100 * st.mean)
+        if xs:
+            m = np.array(ms)
+            ax.errorbar(xs, m, yerr=[m - np.array(lo), np.array(hi) - m], fmt="o", capsize=3,
+                        label=s, zorder=2)
+    ax.set_xticks(range(len(points)))
+    ax.set_xticklabels(points, fontsize=8)
+    ax.set_ylabel("ADD(-S) recall %")
+    n_seeds = len(result.get("seeds") or [])
+    ax.set_title("ADD(-S) per point" + (f" (mean, 95 % interval, {n_seeds} seeds as dots)"
+                                        if n_seeds > 1 else ""), fontsize=10)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(workdir, "points.png"))
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -457,7 +498,7 @@ def main(argv: list[str] | None = None) -> int:
     except config_lib.USER_ERRORS as e:
         return config_lib.cli_error(e)
     print(tables(result))
-    print(f"results: {workdir}/results.md, results.csv, bits_used.png, bit_errors.png")
+    print(f"results: {workdir}/results.md, results.csv, bits_used.png, bit_errors.png, points.png")
     return 0
 
 
