@@ -399,9 +399,7 @@ def _plots(workdir: str, result: dict) -> None:
                         if e["point"] == p and e["solver"] == s0)
             if es:
                 b = [x for x, _ in es]
-                m = np.array([100 * e["mean"] for _, e in es])
-                lo = np.array([100 * e["lo"] if e["n"] > 1 else 100 * e["mean"] for _, e in es])
-                hi = np.array([100 * e["hi"] if e["n"] > 1 else 100 * e["mean"] for _, e in es])
+                m, lo, hi = np.array([_pct(e) for _, e in es]).T
                 line = ax.errorbar(b, m, yerr=[m - lo, hi - m], fmt="o-", capsize=3, label=p)
                 pl = result.get("plateaus", {}).get(p)
                 if pl and pl["from_interval"] < pl["full"]:
@@ -435,32 +433,35 @@ def _plots(workdir: str, result: dict) -> None:
     _points_plot(plt, workdir, result)
 
 
+def _pct(e: dict) -> tuple[float, float, float]:
+    """A :func:`seed_stats` entry's mean and 95 % interval in %; the interval is the mean itself
+    for one seed."""
+    m = 100 * e["mean"]
+    return (m, 100 * e["lo"], 100 * e["hi"]) if e["n"] > 1 else (m, m, m)
+
+
 def _points_plot(plt, workdir: str, result: dict) -> None:
     """``points.png``: ADD(-S) per point and solver at each point's full code (the paper's
     Table 1 as a figure): the mean over seeds with its 95 % interval, and every seed as a dot."""
     fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
     solvers, points = result["solvers"], result["points"]
+    entries = result.get("seed_stats") or seed_stats(result)
     width = 0.8 / max(len(solvers), 1)
     for j, s in enumerate(solvers):
-        xs, ms, lo, hi = [], [], [], []
+        xs, bars = [], []
         for i, p in enumerate(points):
-            vals = [(r["bits_used"], r["seed"], r["add_s_recall"]) for r in result["rows"]
-                    if r["point"] == p and r["solver"] == s]
-            if not vals:
+            es = [e for e in entries if e["point"] == p and e["solver"] == s]
+            if not es:
                 continue
-            full = max(b for b, _, _ in vals)
-            per_seed = [100 * a for b, _, a in vals if b == full]
+            e = max(es, key=lambda e: e["bits_used"])  # the point's full code
             x = i + (j - (len(solvers) - 1) / 2) * width
-            ax.plot([x] * len(per_seed), per_seed, ".", color="0.5", ms=5, zorder=1)
-            st = stats.summary([v / 100 for v in per_seed])
+            dots = [100 * v for v in e["per_seed"].values()]
+            ax.plot([x] * len(dots), dots, ".", color="0.5", ms=5, zorder=1)
             xs.append(x)
-            ms.append(100 * st.mean)
-            lo.append(100 * st.lo if st.n > 1 else 100 * st.mean)
-            hi.append(100 * st.hi if st.n > 1 else 100 * st.mean)
+            bars.append(_pct(e))
         if xs:
-            m = np.array(ms)
-            ax.errorbar(xs, m, yerr=[m - np.array(lo), np.array(hi) - m], fmt="o", capsize=3,
-                        label=s, zorder=2)
+            m, lo, hi = np.array(bars).T
+            ax.errorbar(xs, m, yerr=[m - lo, hi - m], fmt="o", capsize=3, label=s, zorder=2)
     ax.set_xticks(range(len(points)))
     ax.set_xticklabels(points, fontsize=8)
     ax.set_ylabel("ADD(-S) recall %")
