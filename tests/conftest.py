@@ -1,9 +1,32 @@
-"""Shared fixtures: paths to the real data subsets in ../shared/data (skipped when absent)."""
+"""Shared fixtures: paths to the real data subsets in ../shared/data (skipped when absent); one
+persistent JAX compilation cache for the whole test run.
+
+The cache lives in a temporary folder made for this run (removed at its end), so every run starts
+cold and no test depends on an earlier run; within the run, a program compiled by one test (or by
+the subprocesses of the SIGKILL tests, which inherit the folder through the environment) is read
+back instead of compiled again by the next. XLA:CPU takes 5-20 s to compile a small network's
+train step, which is most of a short training test's time. A folder set by the user in
+``JAX_COMPILATION_CACHE_DIR`` is used as it is and kept.
+"""
 
 import os
 import pathlib
+import shutil
+import tempfile
 
 import pytest
+
+_OWNER = "ZEBRAJAX_TEST_JAX_CACHE_OWNER"  # pid of the process that made (and removes) the folder
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="zebrajax-test-jax-cache-")
+    os.environ[_OWNER] = str(os.getpid())
+# Cache every compile over 0.2 s (the default, 1 s, leaves out most of the suite's small steps).
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+
+
+def pytest_unconfigure(config):
+    if os.environ.get(_OWNER) == str(os.getpid()):
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED_DATA = pathlib.Path(os.environ.get("ZEBRAJAX_SHARED_DATA", ROOT.parent / "shared" / "data"))

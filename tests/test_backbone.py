@@ -104,6 +104,7 @@ def test_stem_layer1_layer2_are_replaced_and_nothing_else(npz_weights):
     assert n_replaced == want
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("per_network", ["one", "all"])
 def test_train_state_create_loads_the_file(npz_weights, per_network):
     """Through the config, under jit as zebrajax.train creates the state; a multi-object
@@ -160,6 +161,7 @@ def test_errors(tmp_path, npz_weights):
         backbone.read_state_dict(bad)
 
 
+@pytest.mark.slow
 def test_features_match_pytorch(tmp_path):
     """A torchvision-layout ResNet-34 saved with torch.save: our stem, layer1 and layer2 outputs
     equal its conv1-bn1-relu, layer1 and layer2 outputs (max relative error < 1e-4)."""
@@ -188,6 +190,7 @@ def test_features_match_pytorch(tmp_path):
     assert os.path.getsize(path) > 80e6  # the whole ResNet-34 was saved; only part is used
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [0.0, 0.1, 1.0])
 def test_backbone_learning_rate_scale(scale):
     """optim.backbone_lr_scale: Adam's first update is -lr g / (|g| + eps) = -lr sign(g) (closed

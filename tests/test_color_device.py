@@ -135,6 +135,7 @@ def _stats(img):
     return (img.mean(), img.std(), (img.max(-1) == 0).mean(), lap.mean())
 
 
+@pytest.mark.slow
 def test_device_augmentation_is_distributed_as_the_host_one(samples):
     """Over 80 draws per sample: the crops' mean, spread, black-pixel fraction and
     high-frequency energy (mean |Laplacian|) agree between host and device paths (4 SE + 3 %)."""
@@ -173,6 +174,7 @@ def test_transform_leaves_colour_to_the_device(samples):
     assert transforms.TrainTransform.from_config(c).color_on_device
 
 
+@pytest.mark.slow
 def test_train_step_augments_on_the_device_deterministically():
     from functools import partial
 

@@ -111,6 +111,7 @@ def test_network_is_read_from_the_official_listing(tsv, radix):
     assert expected == canonical
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt", ["npz", "safetensors"])
 def test_state_dict_file_round_trip_without_torch(tmp_path, small_net, fmt):
     """interop.to_official of random variables -> file -> CLI -> predict.load: the same
@@ -237,11 +238,13 @@ def test_errors_name_the_file_and_the_key(tmp_path, small_net, capsys):
     assert "nope.pth: weight file not found" in capsys.readouterr().err
 
 
-def test_pth_without_torch_says_how_to_get_it(tmp_path, monkeypatch):
+def test_pth_without_torch_is_read_or_named(tmp_path, monkeypatch):
+    """Without PyTorch a .pth is still read (zebrajax.model.pth); a file that is not one is an
+    error naming the file, not an ImportError asking for torch."""
     src = tmp_path / "model.pth"
     src.write_bytes(b"not read")
     monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ImportError
-    with pytest.raises(ImportError, match=r"model.pth: .*zebrajax\[torch\]"):
+    with pytest.raises(ValueError, match=r"model\.pth: .*not a PyTorch file"):
         backbone.read_state_dict(src)
 
 
@@ -273,6 +276,7 @@ def test_twin_has_exactly_the_official_tensors(twin):
     assert {k: tuple(v.shape) for k, v in sd.items()} == ref
 
 
+@pytest.mark.slow
 def test_converted_network_matches_pytorch(twin):
     _, sd, x, (mask_t, codes_t) = twin
     variables, cfg = official.variables_from_state_dict(sd, "twin")
@@ -284,6 +288,7 @@ def test_converted_network_matches_pytorch(twin):
     assert e_mask < 1e-4 and e_codes < 1e-4
 
 
+@pytest.mark.slow
 def test_cli_round_trip_of_a_published_style_checkpoint(twin, tmp_path):
     """torch.save({model_state_dict, optimizer_state_dict, iteration_step, best_score}) ->
     python -m zebrajax.convert -> predict.load -> raw_outputs == the twin's outputs; a bare

@@ -189,6 +189,7 @@ def test_unsupported_layouts_fall_back_to_lax():
     np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_flax_modules_have_the_same_parameters_and_outputs():
     x = jax.random.normal(jax.random.key(0), (2, 8, 8, 6))
     for plain, custom in [
@@ -255,6 +256,7 @@ def test_whole_quickstart_network_gradients_match():
     # the paper network's layers and widths at a 64 px input and batch 1 (one CPU step)
     ("paper", ["input_size=64", "split_batch=1,0", "backbone_weights="]),
 ])
+@pytest.mark.slow
 def test_one_training_step_equals_xla(size, extra):
     """One real training step (network, loss with its histogram, Adam) with net.conv_impl="cpu"
     gives the loss and updated parameters of net.conv_impl="xla" (float32, 1e-5 relative)."""
@@ -303,6 +305,7 @@ def test_one_training_step_equals_xla(size, extra):
         assert float(np.abs(x - y).max()) <= 1e-5 * float(np.abs(x).max()), name
 
 
+@pytest.mark.slow
 def test_batch_chunks_of_large_tensors(monkeypatch):
     """SPLIT_BYTES: a convolution whose tensors exceed it runs on batch chunks; forward, input
     and kernel gradients equal lax's autodiff (float64, 1e-12), for a stride-1, a strided and a

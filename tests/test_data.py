@@ -286,6 +286,7 @@ def test_iterator_state_round_trip_in_process(sources):
     assert all(_equal(a, ds[k]) for k, a in enumerate(first + more))
 
 
+@pytest.mark.slow
 def test_iterator_with_workers_equals_in_process_and_resumes(sources):
     ds = data.make_train_dataset(sources, [1, 2], transforms.TrainTransform.from_defaults(), seed=3)
     expect = [ds[k] for k in range(5)]

@@ -158,6 +158,7 @@ def test_torchvision_b4_network_is_the_official_listing(b4_twin):
     assert all(tuple(sd[k].shape) == ref[k] for k in ref)
 
 
+@pytest.mark.slow
 def test_converted_b4_checkpoint_matches_the_official_outputs(b4_twin, tmp_path):
     """torch.save(official checkpoint) -> python -m zebrajax.convert -> predict.load ->
     raw_outputs, against the torchvision-built network's eval-mode logits."""
@@ -176,6 +177,7 @@ def test_converted_b4_checkpoint_matches_the_official_outputs(b4_twin, tmp_path)
     assert e_mask < 1e-4 and e_codes < 1e-4
 
 
+@pytest.mark.slow
 def test_torchvision_b4_classifier_logits(b4_twin):
     """The Flax classifier with a torchvision efficientnet_b4 state dict (random weights) gives
     torchvision's logits: the torchvision names the B4 backbone weights are read by."""
@@ -317,6 +319,7 @@ def test_bop22_configs_hold_the_official_settings(dataset, splits, batch):
     assert c.input_size == 256 and c.net.bits == 16 and c.loss.hist_weighting
 
 
+@pytest.mark.slow
 def test_bop22_b4_network_takes_one_training_step():
     """The full B4 network of the BOP'22 config, one step (64x64 crops to keep the CPU time
     small; the 256 shapes are the official listing's, above), stochastic depth on."""
@@ -351,6 +354,7 @@ def test_bop22_b4_network_takes_one_training_step():
     assert not np.array_equal(before, np.asarray(new.params["final_3_1"]["project_conv"]["kernel"]))
 
 
+@pytest.mark.slow
 def test_stochastic_depth_drops_whole_samples_by_the_dropout_stream():
     """A residual MBConv in training: each sample's branch is kept (scaled by 1 / (1 - p)) or
     dropped whole; the draw is a function of the "dropout" key; eval mode never drops."""
@@ -377,6 +381,7 @@ def test_stochastic_depth_drops_whole_samples_by_the_dropout_stream():
     assert not np.any(np.all(np.asarray(ev) == np.asarray(x), axis=(1, 2, 3)))
 
 
+@pytest.mark.slow
 def test_the_cpu_recipe_starts_from_the_lite0_package(lite0_file):
     """experiments/lmo_real.py with the Lite0 encoder and backbone_weights=package: the checks
     pass and the initial training state holds the package's ImageNet stem and stages 1-3."""

@@ -19,6 +19,7 @@ from tests.test_bop_toolkit import toolkit_ar_on_csv
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_real_lmo_geometry_with_ground_truth_codes(lmo_root, tmp_path, bop_toolkit):
     """With ground-truth code maps in place of the network, every BOP19 target of the 10 real
     LM-O images (77; 79 instances have visib_fract > 0.1) passes ADD(-S) (real cameras, real
@@ -94,6 +95,7 @@ def test_detections_and_errors_name_the_file(tmp_path):
         detections.load_detections(str(p))
 
 
+@pytest.mark.slow
 def test_network_path_end_to_end(tmp_path):
     """Train a tiny network a few steps, then predict.load + evaluate write every output."""
     from tests.test_train import _cfg

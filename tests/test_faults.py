@@ -36,6 +36,7 @@ def _damage(step_dir: pathlib.Path) -> None:
         f.unlink()
 
 
+@pytest.mark.slow
 def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(trained, tmp_path, capfd):
     wd = _copy(trained, tmp_path)
     ckpts = wd / "checkpoints"
@@ -58,6 +59,7 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(trained, tmp_pat
     assert predict.load(str(wd)).checkpoint["step"] == 6
 
 
+@pytest.mark.slow
 def test_resuming_with_a_changed_config_names_the_fields(trained, tmp_path, capfd):
     _copy(trained, tmp_path)
     more = ["num_steps=6"] + STEPS
@@ -75,6 +77,7 @@ def test_resuming_with_a_changed_config_names_the_fields(trained, tmp_path, capf
     assert "optim.learning_rate changed from 0.0002 to 0.001" in capfd.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mask_loss", ["l1", "bce"])
 def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, monkeypatch,
                                                                mask_loss):

@@ -5,12 +5,15 @@ checked in test_model)."""
 import json
 import pathlib
 
+import pytest
+
 from zebrajax import config
 from zebrajax.training import loop
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_the_gpu_recipe_takes_a_step(tmp_path):
     cfg = config.load(str(ROOT / "experiments" / "lmo_real_gpu.py"), [
         f"dataset_root={tmp_path / 'data'}", "synthetic.demo=true", "synthetic.models=",

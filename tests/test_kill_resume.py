@@ -9,6 +9,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from zebrajax.surface import folder
 
 N = 24
@@ -42,6 +44,7 @@ def _digest(root: pathlib.Path, skip=("synthesis.json",)) -> str:
     return h.hexdigest()
 
 
+@pytest.mark.slow
 def test_killed_synthesis_and_labels_resume_to_the_same_files(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     _run(["zebrajax.synthesize", "--out", str(a)] + SYNTH)

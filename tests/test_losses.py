@@ -99,6 +99,7 @@ def test_binary_loss_and_histogram_over_steps(weighting, masked_mean, s, c, mask
         np.testing.assert_allclose(np.asarray(hist_j), hist_np, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("radix", [4, 16])
 def test_radix_cross_entropy(radix):
     rng = np.random.default_rng(1)
@@ -124,6 +125,7 @@ def test_weights_closed_form():
     np.testing.assert_allclose(w, [1.0, math.exp(0.765), 1.0, math.exp(3 * (0.51 - 0.7))], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_gradients_only_through_predicted_mask():
     cfg = losses.LossConfig.from_defaults(bits=2)
     mask = jnp.array([[[5.0, -5.0]]])  # pixel 0 predicted object, pixel 1 background

@@ -87,6 +87,7 @@ def tiny():
     return net, jax.jit(lambda k: model.init_variables(net, k, 64))(jax.random.key(0))
 
 
+@pytest.mark.slow
 def test_small_config_shapes_and_modes(tiny):
     net, v = tiny
     x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 64, 48, 3)), jnp.float32)

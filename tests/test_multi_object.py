@@ -100,6 +100,7 @@ def test_a_batch_of_one_object_leaves_the_others_histograms_unchanged():
     np.testing.assert_allclose(np.asarray(aux1["hist"]), after[2], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_gradients_reach_only_the_heads_in_the_batch():
     net = model.ZebraPoseNet(model.NetConfig.from_defaults(bits=BITS, base_width=8,
                                                            blocks=(1, 1, 1, 1), heads=3))
@@ -125,6 +126,7 @@ def test_gradients_reach_only_the_heads_in_the_batch():
 # ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("radix", [2, 4])
 def test_each_sample_uses_its_own_head(radix):
     net = model.ZebraPoseNet(model.NetConfig.from_defaults(bits=BITS, radix=radix, base_width=8,
@@ -170,6 +172,7 @@ def test_heads_follow_objects_per_network():
 # ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("radix", [2, 4])
 def test_one_object_multi_network_equals_the_single_object_path(radix):
     base = config.base()
@@ -273,6 +276,7 @@ def test_objects_source_balanced_and_proportional(sizes):
 # ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_router_sends_each_box_to_its_objects_predictor():
     """Two objects, each with its oracle network (its own rendered code map) and encoding: each
     box must be posed by its object's, whatever the order; a wrong id is refused."""
@@ -304,6 +308,7 @@ def test_router_sends_each_box_to_its_objects_predictor():
         preds[1].predict(img, K, [box1], obj_ids=[2])
 
 
+@pytest.mark.slow
 def test_multi_object_predictors_use_their_heads():
     c = config.base()
     c.net.bits, c.net.base_width, c.net.blocks = 8, 8, (1, 1, 1, 1)

@@ -60,6 +60,7 @@ print("RESULT" + json.dumps(out))
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("multi", [False, True])
 def test_four_devices_equal_one(multi):
     """One network of one object, and one of three objects (per-object heads and histogram

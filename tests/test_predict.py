@@ -46,6 +46,7 @@ def _pose(seed, t):
     return R, np.asarray(t, float)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["crop_square_resize", "crop_resize"])
 @pytest.mark.parametrize("case", ["centre", "wide_box", "tall_box", "border"])
 def test_code_map_oracle_recovers_the_pose(enc, method, case):

@@ -70,6 +70,7 @@ def test_window_holds_every_pixel_a_crop_reads(x, y, w, h, method, seed):
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_record_elements_are_the_decoded_elements_cut_to_the_window(pair):
     src, rec = pair
     assert len(rec) == len(src) >= 3

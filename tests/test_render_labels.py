@@ -23,6 +23,7 @@ def _code_files(root):
     return sorted((root / "train_pbr_codes").rglob("*.png"))
 
 
+@pytest.mark.slow
 def test_code_maps_cover_the_object_with_its_codes(dataset):
     stats = labels_lib.run(str(dataset), "train_pbr", progress=False)
     assert stats["images"] == 4
@@ -95,6 +96,7 @@ def test_errors(dataset, tmp_path):
     assert render_labels.main(["--dataset-root", str(tmp_path), "--split", "x"]) == 2
 
 
+@pytest.mark.slow
 def test_real_lmo_labels(lmo_root, tmp_path):
     root = tmp_path / "lmo"
     shutil.copytree(lmo_root, root)

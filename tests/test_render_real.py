@@ -27,6 +27,7 @@ def lmo_annotations(lmo_root):
     return out
 
 
+@pytest.mark.slow
 def test_silhouettes_match_bop_gt_info(lmo_annotations):
     exact = total = 0
     for im_id, (insts, infos, res) in lmo_annotations.items():

@@ -158,6 +158,7 @@ def test_props_occlude_the_objects_they_cover():
     assert a["gt_info"]["px_count_visib"] == expected.sum()
 
 
+@pytest.mark.slow
 def test_table_scenes_write_consistent_annotations(tmp_path):
     synthesis.synthesize(TABLE, str(tmp_path), 4, seed=2, progress=False)
     scene = tmp_path / "train_pbr" / "000000"

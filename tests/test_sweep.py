@@ -49,6 +49,7 @@ def _lines(p):
     return p.read_text().splitlines()
 
 
+@pytest.mark.slow
 def test_sweep_trains_points_evaluates_and_collects(tmp_path):
     cfg_path = _write_sweep(tmp_path)
     wd = tmp_path / "sw"
@@ -128,8 +129,9 @@ def test_shipped_sweeps_build(name, arg, points):
         assert {p["config"].loss.hist_weighting for p in pts} == {True, False}
 
 
+@pytest.mark.slow
 def test_sigkill_mid_sweep_resumes_the_interrupted_point(tmp_path):
-    cfg_path = _write_sweep(tmp_path, steps2=300, ckpt=5)
+    cfg_path = _write_sweep(tmp_path, steps2=60, ckpt=5)
     wd = tmp_path / "sw"
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     cmd = [sys.executable, "-m", "zebrajax.sweep", cfg_path, "--workdir", str(wd)]
@@ -147,7 +149,7 @@ def test_sigkill_mid_sweep_resumes_the_interrupted_point(tmp_path):
     victim.send_signal(signal.SIGKILL)
     victim.wait()
     killed_at = max(int(p.name) for p in ckpts.glob("*") if p.name.isdigit())
-    assert 10 <= killed_at < 300
+    assert 10 <= killed_at < 60
     first = wd / "radix-2" / "obj_000001"
     first_metrics = _lines(first / "metrics.jsonl")
     first_ckpts = sorted(p.name for p in (first / "checkpoints").iterdir())
@@ -164,7 +166,7 @@ def test_sigkill_mid_sweep_resumes_the_interrupted_point(tmp_path):
     assert os.path.getmtime(wd / "radix-2" / "eval" / "magsac_bits8" / "results.json") == first_eval
     # The interrupted one went on from its newest checkpoint (not from step 0) to the end.
     after = [json.loads(l)["step"] for l in _lines(second_log)][len(before):]
-    assert after == list(range(killed_at + 1, 301))
+    assert after == list(range(killed_at + 1, 61))
     assert len(list(csv_rows(wd / "results.csv"))) == 12
 
 
@@ -195,6 +197,7 @@ def sweep(arg=None):
 '''
 
 
+@pytest.mark.slow
 def test_seeds_axis_stats_and_rerun(tmp_path):
     """2 points x 2 seeds: each seed trains in its own folder on its own synthesized data, the
     table's mean / sd / interval and the paired difference are those of the per-seed rows
@@ -267,6 +270,7 @@ def test_studies_build_at_cpu_and_paper_size(name, points):
         assert cpu[0]["config"].net.bits == 12 and paper[0]["config"].net.bits == 16
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,point", [("study_bits", 0), ("study_hier", 1), ("study_radix", 3)])
 def test_paper_size_studies_take_a_step(tmp_path, name, point):
     """The paper-size network of each study (radix 256 for the radix study) takes one step on

@@ -36,6 +36,7 @@ def _flip(axis):
 BOX_SYMS = [_flip([1, 0, 0]), _flip([0, 1, 0]), _flip([0, 0, 1])]  # a box's 180-degree turns
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 10_000), st.sampled_from([[0, 0, 1.0], [1.0, 0, 0], [0.3, -0.5, 0.8]]))
 def test_best_angle_is_the_brute_force_optimum(seed, axis):

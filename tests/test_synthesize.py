@@ -125,6 +125,7 @@ def test_scenes_have_occlusions(synth):
     assert max(fracs) > 0.5
 
 
+@pytest.mark.slow
 def test_deterministic_and_resumable(synth, tmp_path):
     a = tmp_path / "a"
     synthesis.synthesize(CFG, str(a), 3, seed=3, progress=False)

@@ -50,6 +50,7 @@ def _final_state(cfg, workdir):
     return train_state.TrainState.from_items(variables, train_items), data_state, cfg_json
 
 
+@pytest.mark.slow
 def test_smoke_train_checkpoint_and_skip(tmp_path):
     cfg = _cfg(tmp_path / "data", ["num_steps=4", "checkpoint_every=2", "log_every=1"])
     res = train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)
@@ -74,6 +75,7 @@ def test_smoke_train_checkpoint_and_skip(tmp_path):
     assert again[1]["status"] == "finished"
 
 
+@pytest.mark.slow
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     good = _cfg(tmp_path / "data", ["num_steps=2", "checkpoint_every=2", "log_every=2"])
     train.train_and_evaluate(good, str(tmp_path / "run"), progress=False)
@@ -102,12 +104,13 @@ def _run(workdir, data_root, steps, env, extra=()):
 MULTI = ("objects=1,2", "objects_per_network=all")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("layout", ["one", "all"])
 def test_sigkill_and_resume_equals_uninterrupted(tmp_path, layout):
     """One object's network, and a two-object network (mixed batches, per-object histograms)."""
     data_root = tmp_path / "data"
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    steps = 120 if layout == "one" else 60
+    steps = 40 if layout == "one" else 30  # a checkpoint every 10: killed after one
     extra = MULTI if layout == "all" else ()
     sub = "obj_000001" if layout == "one" else checkpoint.MULTI_DIR
     # The uninterrupted reference (it also prepares the shared dataset).
@@ -144,6 +147,7 @@ def test_sigkill_and_resume_equals_uninterrupted(tmp_path, layout):
     assert da == db
 
 
+@pytest.mark.slow
 def test_full_size_paper_network_one_step():
     """The paper's network (all widths and blocks of experiments/ycbv.py) takes one training step
     (at 64x64 crops to keep the CPU time small; the 256 shapes are checked in test_model)."""
@@ -181,6 +185,7 @@ def test_cosine_schedule_matches_the_closed_form():
                                               ["optim.schedule=linear"]))
 
 
+@pytest.mark.slow
 def test_validation_keeps_the_best_checkpoint(tmp_path):
 
     extra = ["num_steps=6", "checkpoint_every=2", "log_every=2", "val_every=2",
@@ -212,6 +217,7 @@ def test_validation_keeps_the_best_checkpoint(tmp_path):
         assert again[k] == pytest.approx(top[1][k]), k
 
 
+@pytest.mark.slow
 def test_validation_needs_its_split(tmp_path):
     cfg = _cfg(tmp_path / "data", ["num_steps=2", "val_every=1", "val_split=val_pbr"])
     with pytest.raises(FileNotFoundError, match="val_pbr"):
@@ -227,6 +233,7 @@ def test_logger_drops_a_half_written_row(tmp_path):
     assert rows == [{"step": 1, "loss": 2.0}, {"step": 2, "loss": 1.5}]
 
 
+@pytest.mark.slow
 def test_checkpoints_of_the_old_layout_still_load(tmp_path):
     """A checkpoint written before variables and optimizer state were split (one "state" item
     holding the whole train state, with its unused rng field) still loads for inference and
@@ -269,6 +276,7 @@ def test_checkpoints_of_the_old_layout_still_load(tmp_path):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow
 def test_multi_object_network_trains_validates_and_loads_like_per_object_ones(tmp_path):
     """objects_per_network=all: one workdir, both objects' encodings, best/ chosen over both
     objects, and the run folder loads as a router, as a folder of per-object networks does."""

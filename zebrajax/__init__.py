@@ -45,6 +45,7 @@ Layer 3, the model:
   model/interop     official tensor names and layouts <-> Flax
   model/official    official state dicts -> variables, checked key by key
   model/backbone    PyTorch weight files, the ImageNet encoders (ResNet-34, EfficientNet)
+  model/pth         .pth files read without PyTorch (a restricted unpickler: tensors only)
   model/weights     where backbone_weights comes from: a path, torchvision's (downloaded) or a
                     package's (Lite0)
 

@@ -7,10 +7,12 @@ Reads a PyTorch ``BinaryCodeNet`` state dict (every key and shape is listed in
 ``../shared/reference/official_state_dict.tsv``): the published files are ``torch.save``d dicts
 holding ``model_state_dict``, ``optimizer_state_dict``, ``iteration_step`` and ``best_score``; a
 bare state dict, a ``module.`` (DataParallel) prefix, ``.safetensors`` and ``.npz`` files work too
-(see :func:`zebrajax.model.backbone.read_state_dict`; only ``.pth`` needs PyTorch).  The network size
-(width, blocks, code length, radix-ablation head) is read from the tensor shapes; every key and
-shape is then checked against that zebrajax network, the aliases (``resnet_layer_{1,2,3}``) must
-equal the tensors they alias, and the errors name the file and the key.
+(see :func:`zebrajax.model.backbone.read_state_dict`).  None of them needs PyTorch: ``.pth`` files
+are read by the restricted unpickler :mod:`zebrajax.model.pth`, which runs no code from them.  The
+network size (width, blocks, code length, radix-ablation head) is read from the tensor shapes;
+every key and shape is then checked against that zebrajax network, the aliases
+(``resnet_layer_{1,2,3}``) must equal the tensors they alias, and the errors name the file and
+the key.
 
 The output folder looks like a training workdir that :func:`zebrajax.predict.load` opens:
 

@@ -21,13 +21,15 @@ torchvision ``layer3``, ``layer4`` and ``fc`` are ignored, as in the official co
 
 Weight files are read by :func:`read_state_dict` (shared with :mod:`zebrajax.convert`):
 
-- ``.pth`` / ``.pt`` / ``.ckpt`` / ``.tar`` / ``.bin``: ``torch.load(weights_only=True)``, so
-  PyTorch must be installed (``pip install 'zebrajax[torch]'``); no arbitrary pickles run;
-- ``.safetensors``: read with ``safetensors.numpy`` (no PyTorch needed);
-- ``.npz``: read with ``np.load(allow_pickle=False)`` (no PyTorch needed).
+- ``.pth`` / ``.pt`` / ``.ckpt`` / ``.tar`` / ``.bin``: ``torch.save`` files (the zip format and
+  the legacy one), read by :func:`zebrajax.model.pth.load` without PyTorch: a restricted
+  unpickler that builds only tensors and plain containers, so no code from the file runs
+  (bfloat16 tensors become float32, exactly);
+- ``.safetensors``: read with ``safetensors.numpy``;
+- ``.npz``: read with ``np.load(allow_pickle=False)``.
 
-To use PyTorch-only weights on a machine without PyTorch, convert them once elsewhere, e.g.
-``np.savez(out, **{k: v.numpy() for k, v in torch.load(f).items()})``.
+None of them needs PyTorch.  TorchScript archives (``torch.jit.save``) are refused: save the
+model's ``state_dict()`` with ``torch.save`` instead.
 
 Note the input convention: the ImageNet statistics are RGB.  Training from these weights with
 ``input_bgr = False`` (the zebrajax default) feeds them the channel order they were trained
@@ -39,9 +41,10 @@ from __future__ import annotations
 import os
 import re
 
+import ml_dtypes
 import numpy as np
 
-from zebrajax.model import efficientnet, interop, weights
+from zebrajax.model import efficientnet, interop, pth, weights
 
 TORCH_SUFFIXES = (".pth", ".pt", ".ckpt", ".tar", ".bin")
 WRAPPER_KEYS = ("model_state_dict", "state_dict", "model")  # dicts that hold the state dict
@@ -64,30 +67,17 @@ _REPLACED = re.compile(r"stem_conv|stem_bn|layer1_\d+|layer2_\d+")
 # --------------------------------------------------------------------------------------------
 
 
-def _torch_to_numpy(value, path: str, key: str) -> np.ndarray:
-    import torch
-
-    if not isinstance(value, torch.Tensor):
+def _state_array(value, path: str, key: str) -> np.ndarray:
+    if not isinstance(value, np.ndarray):
         raise ValueError(f"{path}: entry {key!r} is a {type(value).__name__}, not a tensor "
                          "(expected a state dict, or a dict holding one as 'model_state_dict')")
-    value = value.detach().cpu()
-    if value.dtype == torch.bfloat16:  # NumPy has no bfloat16
-        value = value.float()
-    return value.numpy()
+    if value.dtype == ml_dtypes.bfloat16:  # float32 with the same bits in the top half (exact)
+        return (value.view(np.uint16).astype(np.uint32) << 16).view(np.float32)
+    return value
 
 
 def _read_torch(path: str):
-    try:
-        import torch
-    except ImportError:
-        raise ImportError(
-            f"{path}: reading a PyTorch file needs PyTorch (pip install 'zebrajax[torch]'); "
-            "without it, convert the file to .safetensors or .npz first") from None
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise ValueError(f"{path}: torch.load(weights_only=True) failed ({type(e).__name__}: {e})"
-                         ) from e
+    obj = pth.load(path)  # PthError / UnsafePickleError (ValueErrors) name the file
     if not isinstance(obj, dict):
         raise ValueError(f"{path}: holds a {type(obj).__name__}, not a state dict")
     meta = {}
@@ -99,7 +89,7 @@ def _read_torch(path: str):
             meta["other_keys"] = sorted(k for k in obj if k != wrapper)
             obj = obj[wrapper]
             break
-    return {str(k): _torch_to_numpy(v, path, str(k)) for k, v in obj.items()}, meta
+    return {str(k): _state_array(v, path, str(k)) for k, v in obj.items()}, meta
 
 
 def _read_safetensors(path: str):
@@ -136,8 +126,10 @@ def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dic
       (state_dict, meta): {key: np.ndarray in the PyTorch layout}, and the scalar fields of a
       wrapping checkpoint dict (``iteration_step``, ``best_score``, ...; empty for a bare dict).
     Raises:
-      FileNotFoundError, ImportError (PyTorch / safetensors missing for that format), or
-      ValueError naming the file (and the key) when it is not a state dict.
+      FileNotFoundError, ImportError (safetensors missing for a .safetensors file), or
+      ValueError naming the file (and the key) when it is not a state dict (for a ``.pth``:
+      :class:`zebrajax.model.pth.PthError`, or ``UnsafePickleError`` when its pickle names
+      anything but tensors and plain containers).
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
@@ -288,7 +280,7 @@ def load_backbone(variables, path: str | os.PathLike, net_cfg):
     Args:
       variables: {"params", "batch_stats"} of :class:`zebrajax.model.network.ZebraPoseNet`.
       path: a torchvision ``resnet34`` / ``efficientnet_b4`` or lukemelas EfficientNet-Lite0
-        state dict (``.pth`` via PyTorch, ``.safetensors`` or ``.npz``; see
+        state dict (``.pth``, ``.safetensors`` or ``.npz``; see
         :func:`read_state_dict`), ``"torchvision"`` (the official file, downloaded once and
         checked) or ``"package"`` (Lite0: the installed package's file); see
         :func:`zebrajax.model.weights.resolve`.

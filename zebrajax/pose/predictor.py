@@ -179,6 +179,21 @@ def _bucket(n: int) -> int:
     return b
 
 
+@partial(jax.jit, static_argnames=("solver", "bits", "radix", "kept_digits"))
+def _lookup_and_solve(mask, codes, crops, K, *, table, solver, bits, radix, kept_digits):
+    """Lookup + PnP of a ROI batch (the first ``kept_digits`` digits of each code). One compiled
+    program for every predictor of the same settings and table size: the table is an argument,
+    not a constant (``--codes-from-labels`` makes a predictor per image)."""
+    codes = codes[..., :kept_digits] if radix == 2 else codes[..., :kept_digits, :]
+
+    def one(m, c, a):
+        p3, p2, v = pnp.correspondences(m, c, a, table, bits, radix)
+        R, t, n, reason = pnp.solve_pnp(p3, p2, v, K, solver, pnp.px_per_cell(a))
+        return R, t, n, reason, jnp.sum(v)
+
+    return jax.vmap(one)(mask, codes, crops)
+
+
 class Predictor:
     """Network + surface encoding + settings of one object.
 
@@ -263,21 +278,10 @@ class Predictor:
         key = (solver, ignore_bits)
         if key not in self._post:
             s = self.radix.bit_length() - 1
-            kept_digits = (self.bits - ignore_bits) // s
-            table = jnp.asarray(self.encoding.table(self.bits - ignore_bits))
-            bits, radix = self.bits - ignore_bits, self.radix
-
-            def post(mask, codes, crops, K):
-                codes = codes[..., :kept_digits] if radix == 2 else codes[..., :kept_digits, :]
-
-                def one(m, c, a):
-                    p3, p2, v = pnp.correspondences(m, c, a, table, bits, radix)
-                    R, t, n, reason = pnp.solve_pnp(p3, p2, v, K, solver, pnp.px_per_cell(a))
-                    return R, t, n, reason, jnp.sum(v)
-
-                return jax.vmap(one)(mask, codes, crops)
-
-            self._post[key] = jax.jit(post)
+            bits = self.bits - ignore_bits
+            table = jnp.asarray(self.encoding.table(bits))
+            self._post[key] = partial(_lookup_and_solve, table=table, solver=solver, bits=bits,
+                                      radix=self.radix, kept_digits=bits // s)
         return self._post[key]
 
     @property
