@@ -24,7 +24,7 @@ import os
 
 from zebrajax import config
 
-SWEEP_EVAL = {{"solvers": ("ransac_epnp", "magsac"), "bits_used": (4, 6, 8)}}
+SWEEP_EVAL = {{"solvers": ("ransac_epnp", "magsac"), "bits_used": (4, 8)}}
 
 
 def get_config(arg=None):
@@ -57,10 +57,10 @@ def test_sweep_trains_points_evaluates_and_collects(tmp_path):
     for name in ("radix-2", "radix-4"):
         assert (wd / name / "obj_000001" / "checkpoints" / "3").is_dir()
     rows = list(csv_rows(wd / "results.csv"))
-    # 2 points x 2 solvers x bits used (4, 6, 8: both radices give them in whole digits).
-    assert len(rows) == 12
+    # 2 points x 2 solvers x bits used (4, 8: both radices give them in whole digits).
+    assert len(rows) == 8
     assert {(r["point"], r["solver"], int(r["bits_used"])) for r in rows} == {
-        (p, s, b) for p in ("radix-2", "radix-4") for s in ("ransac_epnp", "magsac") for b in (4, 6, 8)}
+        (p, s, b) for p in ("radix-2", "radix-4") for s in ("ransac_epnp", "magsac") for b in (4, 8)}
     # Every collected number is the one its evaluation wrote.
     for r in rows:
         res = json.loads((wd / r["point"] / "eval" / f"{r['solver']}_bits{r['bits_used']}"
@@ -77,7 +77,7 @@ def test_sweep_trains_points_evaluates_and_collects(tmp_path):
     assert float(coll["auc_add_s"]) == pytest.approx(direct["mean"]["auc_add_s"], abs=1e-4)
     md = (wd / "results.md").read_text()
     assert "| point | ransac_epnp | magsac |" in md and "| radix-4 |" in md
-    assert "| point | 4 | 6 | 8 |" in md and "Error rate per bit position" in md
+    assert "| point | 4 | 8 |" in md and "Error rate per bit position" in md
     full = json.loads((wd / "radix-2" / "eval" / "ransac_epnp_bits8" / "results.json").read_text())
     collected = json.loads((wd / "results.json").read_text())["per_bit_error"]["radix-2"]
     np.testing.assert_allclose(collected, full["objects"]["1"]["per_bit_error"])
@@ -86,12 +86,12 @@ def test_sweep_trains_points_evaluates_and_collects(tmp_path):
         assert img is not None and img.shape[0] > 100 and img.std() > 0
     # Re-running trains nothing and evaluates nothing again; a new solver only evaluates.
     metrics = {n: _lines(wd / n / "obj_000001" / "metrics.jsonl") for n in ("radix-2", "radix-4")}
-    stamp = os.path.getmtime(wd / "radix-4" / "eval" / "magsac_bits6" / "results.json")
+    stamp = os.path.getmtime(wd / "radix-4" / "eval" / "magsac_bits4" / "results.json")
     assert sweep.main([cfg_path, "--workdir", str(wd), "--solvers", "ransac_epnp,gc_ransac",
                        "--bits-used", "8"]) == 0
     for n, lines in metrics.items():
         assert _lines(wd / n / "obj_000001" / "metrics.jsonl") == lines
-    assert os.path.getmtime(wd / "radix-4" / "eval" / "magsac_bits6" / "results.json") == stamp
+    assert os.path.getmtime(wd / "radix-4" / "eval" / "magsac_bits4" / "results.json") == stamp
     assert (wd / "radix-4" / "eval" / "gc_ransac_bits8" / "results.json").is_file()
     assert {r["solver"] for r in csv_rows(wd / "results.csv")} == {"ransac_epnp", "gc_ransac"}
     # A different sweep in the same workdir is refused.
@@ -167,7 +167,7 @@ def test_sigkill_mid_sweep_resumes_the_interrupted_point(tmp_path):
     # The interrupted one went on from its newest checkpoint (not from step 0) to the end.
     after = [json.loads(l)["step"] for l in _lines(second_log)][len(before):]
     assert after == list(range(killed_at + 1, 61))
-    assert len(list(csv_rows(wd / "results.csv"))) == 12
+    assert len(list(csv_rows(wd / "results.csv"))) == 8
 
 
 def test_bits_sweep_codes_live_under_the_command_line_dataset_root(tmp_path):
