@@ -59,6 +59,31 @@ def test_greedy_match_is_the_toolkits(bop_toolkit):
     assert differs_from_lowest_error > 0  # the cases include ones where the two rules differ
 
 
+def test_error_ties_go_to_the_lowest_gt_id_as_the_toolkits(bop_toolkit):
+    """Exact ties of error: the toolkit lists each estimate's errors in gt-id order (its
+    ``calc_errors`` loop) and keeps the first lowest, so the lowest gt id wins; ours gives the
+    same match whatever order our error dicts are in."""
+    _, pose_matching, _, _ = bop_toolkit
+    rng = np.random.default_rng(1)
+    for _ in range(500):
+        n_gt, n_est = int(rng.integers(2, 5)), int(rng.integers(1, 4))
+        tied = float(rng.choice([0.05, 0.1, 0.2]))
+        scores = [float(rng.choice([0.3, 0.7])) for _ in range(n_est)]
+        errors = [{g: tied if rng.random() < 0.7 else float(rng.uniform(0, 0.4))
+                   for g in range(n_gt)} for _ in range(n_est)]
+        valid = [bool(rng.random() < 0.9) for _ in range(n_gt)]
+        errs = [{"est_id": k, "score": s, "errors": {g: [e] for g, e in sorted(err.items())},
+                 "gt_visib_fracts": {g: 1.0 for g in err}}
+                for k, (s, err) in enumerate(zip(scores, errors))]
+        want = {m["gt_id"]: m["est_id"] for m in pose_matching.match_poses(errs, [0.3], 0, valid)}
+        reversed_dicts = [dict(sorted(e.items(), reverse=True)) for e in errors]
+        got = matching.greedy_match(scores, reversed_dicts, 0.3,
+                                    [g for g in range(n_gt) if valid[g]])
+        assert got == want, (scores, errors, valid)
+    # The plain case: one estimate tied between instances 2 and 0 goes to instance 0.
+    assert matching.greedy_match([1.0], [{2: 0.1, 0: 0.1}], 0.3, [0, 2]) == {0: 0}
+
+
 def _toolkit_ar(bop_toolkit, scenes, n_thresholds=MSSD_TH):
     """AR of the toolkit's eval_calc_scores.py logic: per threshold, match_poses_scene over every
     scene and calc_localization_scores' pooled recall (n_top = -1: all valid GTs are targets)."""

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from zebrajax import config
+from zebrajax import evaluate
 from zebrajax import predict
 from zebrajax import train
 from zebrajax.evaluation import detections
@@ -100,8 +101,9 @@ def test_network_path_end_to_end(tmp_path):
     """Train a tiny network a few steps, then predict.load + evaluate write every output."""
     from tests.test_train import _cfg
 
-    cfg = _cfg(tmp_path / "data", ["num_steps=3", "checkpoint_every=3", "log_every=3",
-                                   "synthetic.test_images=3", "test_split=test"])
+    extra = ["num_steps=4", "checkpoint_every=2", "log_every=2", "synthetic.test_images=3",
+             "test_split=test"]
+    cfg = _cfg(tmp_path / "data", extra)
     train.train_and_evaluate(cfg, str(tmp_path / "run"), progress=False)
     pred = predict.load(str(tmp_path / "run" / "obj_000001"))
     assert pred.bits == 8 and pred.input_size == 32
@@ -132,6 +134,19 @@ def test_network_path_end_to_end(tmp_path):
     assert res16["mean"]["instances"] == res["mean"]["instances"]
     assert (tmp_path / "eval16" / "results.json").is_file()
     assert list((out / "pictures").glob("*_bits.png"))
+    # A learning curve's point: evaluate --checkpoint STEP scores that step's network.
+    assert res["objects"]["1"]["checkpoint"]["step"] == 4
+    from tests.test_train import TINY
+    rc = evaluate.main([str(ROOT / "experiments" / "ycbv.py"), *TINY,
+                        f"dataset_root={tmp_path / 'data'}", *extra, "--workdir",
+                        str(tmp_path / "run"), "--checkpoint", "2", "--out",
+                        str(tmp_path / "eval2"), "--no-labels"])
+    assert rc == 0
+    got = json.loads((tmp_path / "eval2" / "results.json").read_text())
+    assert got["objects"]["1"]["checkpoint"] == {"which": "last", "step": 2}
+    with pytest.raises(FileNotFoundError, match=r"no checkpoint of step 3; it keeps steps \[2, 4\]"):
+        report.run(cfg, str(tmp_path / "run"), checkpoint=3, progress=False, labels=False,
+                   out_dir=str(tmp_path / "eval3"))
 
 
 def _check_against_files(root, out, res):
@@ -149,7 +164,7 @@ def _check_against_files(root, out, res):
         info = bop.load_scene_gt_info(sdir / "scene_gt_info.json")
         for im, lst in scene_gt.items():
             for g_id, g in enumerate(lst):
-                if g.obj_id == 1 and info[im][g_id].visib_fract > 0.1:
+                if g.obj_id == 1 and info[im][g_id].visib_fract >= 0.1:
                     gts.setdefault((int(sdir.name), im), {})[g_id] = g
     n = sum(len(x) for x in gts.values())
     v = res["objects"]["1"]

@@ -107,9 +107,10 @@ def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, 
     out = loop.train_all(cfg, str(tmp_path / "run"), progress=False)
     err = capfd.readouterr().err
     if mask_loss == "bce":
-        assert "predicted mask is empty" not in err and not (wd / "collapsed_0").exists()
+        assert "is empty at step" not in err and not (wd / "collapsed_0").exists()
         assert out[1]["step"] == 4 and attempts == [0]
         return
-    assert "predicted mask is empty at step 1" in err and (wd / "collapsed_0").is_dir()
+    assert "predicted mask of the batch is empty at step 1" in err
+    assert (wd / "collapsed_0").is_dir()
     assert out[1]["step"] == 4 and (wd / "checkpoints" / "4").is_dir()
     assert attempts == [0, 1]  # attempt 1 folds its number into the initialisation key

@@ -82,6 +82,48 @@ def test_per_object_loss_and_histograms_match_brute_force(masked_mean):
         assert np.isnan(np.asarray(aux["metrics"]["bit_error"])[absent]).all()
 
 
+def test_each_objects_mask_fraction_against_brute_force():
+    """object_mask_fraction: the predicted-mask pixels of each object's samples over their pixel
+    count (NaN for an object not in the batch); the pooled fraction stays the batch's."""
+    rng = np.random.default_rng(5)
+    ml, cl, vis, cm = _random_batch(rng, B=6, H=4, W=5, bits=BITS)
+    ml[np.asarray([1, 4])] = -5.0  # object 2's samples: an empty predicted mask
+    index = np.asarray([0, 2, 0, 3, 2, 0])
+    _, aux = losses.zebrapose_loss(
+        {"mask": jnp.asarray(ml, jnp.float32), "codes": jnp.asarray(cl, jnp.float32)},
+        {"mask": jnp.asarray(vis), "codes": jnp.asarray(cm, jnp.int32)},
+        losses.init_hist(_cfg(), 4), jnp.int32(0), _cfg(), jnp.asarray(index, jnp.int32))
+    frac = np.asarray(aux["metrics"]["object_mask_fraction"])
+    prob = 1.0 / (1.0 + np.exp(-ml))
+    for k in range(4):
+        rows = index == k
+        if rows.any():
+            np.testing.assert_allclose(frac[k], np.mean(prob[rows] > 0.5), rtol=1e-6)
+        else:
+            assert np.isnan(frac[k])
+    assert frac[2] == 0.0 and float(aux["metrics"]["pred_mask_fraction"]) > 0.0
+    from zebrajax.training import loop
+    # The collapse guard names the object whose own mask is empty, not the pooled batch's.
+    assert loop.empty_masks(jax.device_get(aux["metrics"]), (1, 5, 8, 9)) == "obj 8"
+    assert loop.empty_masks({"object_mask_fraction": np.asarray([0.1, np.nan])}, (1, 5)) == ""
+    assert loop.empty_masks({"pred_mask_fraction": np.float32(0.0)}) == "the batch"
+    # One-object networks keep the pooled fraction only.
+    _, one = losses.zebrapose_loss(
+        {"mask": jnp.asarray(ml, jnp.float32), "codes": jnp.asarray(cl, jnp.float32)},
+        {"mask": jnp.asarray(vis), "codes": jnp.asarray(cm, jnp.int32)},
+        losses.init_hist(_cfg()), jnp.int32(0), _cfg())
+    assert "object_mask_fraction" not in one["metrics"]
+
+
+def test_an_object_id_without_a_head_is_an_error_in_training():
+    """network.object_index maps an unknown id to head 0; the training loop refuses such a batch
+    before the step, naming the id and the heads."""
+    from zebrajax.training import loop
+    loop.check_object_ids(np.asarray([1, 5, 5]), (1, 5), "all_objects")
+    with pytest.raises(ValueError, match=r"obj ids \[7\].*objects: \[1, 5\]"):
+        loop.check_object_ids(np.asarray([1, 7, 5]), (1, 5), "all_objects")
+
+
 def test_a_batch_of_one_object_leaves_the_others_histograms_unchanged():
     rng = np.random.default_rng(0)
     cfg = _cfg()

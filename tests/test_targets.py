@@ -5,6 +5,7 @@ import os
 import pathlib
 import types
 
+import numpy as np
 import pytest
 
 from zebrajax import config
@@ -20,6 +21,10 @@ def _inst(g_id, visib):
 def test_select():
     insts = [_inst(0, 0.05), _inst(1, 0.9), _inst(2, 0.5)]
     assert [g for g, *_ in targets.ALL.select(2, 3, 1, insts, 0.1)] == [1, 2]
+    # On the threshold: kept, as the toolkit keeps visib_fract >= visib_gt_min
+    # (bop_toolkit_lib.inout.get_im_targets skips only visib_fract < visib_gt_min).
+    assert [g for g, *_ in targets.ALL.select(2, 3, 1, [_inst(4, 0.1)], 0.1)] == [4]
+    assert targets.ALL.select(2, 3, 1, [_inst(5, float(np.nextafter(0.1, 0)))], 0.1) == []
     counted = targets.Targets("t", counts={(2, 3, 1): 1})
     assert [g for g, *_ in counted.select(2, 3, 1, insts, 0.1)] == [1]  # the most visible
     assert counted.select(2, 4, 1, insts, 0.1) == []

@@ -46,14 +46,14 @@ def greedy_match(scores: Sequence[float], errors: Sequence[Mapping[int, float]],
     """{gt_id: estimate index}: the toolkit's ``match_poses`` for one error of one element.
 
     In decreasing score (a stable sort: equal scores keep their order), each estimate goes to the
-    valid, unmatched instance of lowest error strictly below ``threshold`` (the first such in
-    ``errors[k]``'s order on a tie), or to none."""
+    valid, unmatched instance of lowest error strictly below ``threshold`` (on a tie the lowest
+    gt id: the toolkit lists an estimate's errors in gt-id order and keeps the first), or to none."""
     valid = set(valid)
     order = sorted(range(len(scores)), key=lambda k: scores[k], reverse=True)
     matched: dict[int, int] = {}
     for k in order:
         best, best_err = -1, threshold
-        for gt_id, err in errors[k].items():
+        for gt_id, err in sorted(errors[k].items()):
             if gt_id in valid and gt_id not in matched and err < best_err:
                 best, best_err = gt_id, err
         if best >= 0:

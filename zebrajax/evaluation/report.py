@@ -1,7 +1,7 @@
 """Evaluate every object of a config and write the results (the job behind
 ``python -m zebrajax.evaluate``).
 
-For every object of the config: the test instances of ``test_split`` with visib_fract > 0.1, the
+For every object of the config: the test instances of ``test_split`` with visib_fract >= 0.1, the
 boxes of the detection file (BOP'22 list or the legacy "scene/im" dict; the highest-scoring ones
 per image and object, as many as the object has instances there) or the ground-truth
 ``bbox_visib``, poses from :mod:`zebrajax.predict`, matched greedily to the ground truth.  A missed
@@ -46,14 +46,15 @@ METHOD = "zebrajax"
 
 def run(cfg, workdir: str, detections_path: str | None = None, solver: str | None = None,
         codes_from_labels: bool = False, ignore_bits: int = 0, out_dir: str | None = None,
-        progress: bool = True, labels: bool = True, checkpoint: str = "auto",
+        progress: bool = True, labels: bool = True, checkpoint: str | int = "auto",
         targets: str = "auto") -> dict:
     """Evaluate every object of ``cfg``; write and return the results.
 
     ``labels``: render the test split's ground-truth code maps (resumable) for the per-bit error
     rates and the bit-plane pictures; ``codes_from_labels`` needs them anyway.
     ``checkpoint``: "auto" (the best by validation where training kept one, else the last),
-    "best" or "last" (:func:`zebrajax.pose.predictor.load`'s ``which``).
+    "best" or "last" (:func:`zebrajax.pose.predictor.load`'s ``which``), or a step number: that
+    checkpoint of training (an error naming the steps kept where it is not one of them).
     ``targets``: which instances are scored (:mod:`zebrajax.evaluation.targets`).
     """
     solver_cfg = pnp.from_config(cfg, solver)  # an unknown name is a ValueError there
@@ -100,7 +101,8 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         if not codes_from_labels:
             wd = ckpt_lib.object_network(workdir, int(obj_id))
             if wd not in nets:
-                nets[wd] = predictor_lib.load(wd, which=checkpoint)
+                nets[wd] = (predictor_lib.load(wd, step=checkpoint) if isinstance(checkpoint, int)
+                            else predictor_lib.load(wd, which=checkpoint))
             pred = nets[wd].select(int(obj_id))
         r = scoring.evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver_cfg, codes_from_labels,
                             ignore_bits, progress=progress, labels_dir=labels_dir,

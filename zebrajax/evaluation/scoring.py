@@ -1,6 +1,6 @@
 """The evaluation of one object on a BOP split: instances, boxes, poses, matching, scores.
 
-For every image of ``cfg.test_split`` showing the object with visib_fract >
+For every image of ``cfg.test_split`` showing the object with visib_fract >=
 ``cfg.test_min_visib_fract``: the boxes (the highest-scoring detections of the object, as many
 as it has instances there, or the ground-truth ``bbox_visib``), poses from a
 :class:`zebrajax.pose.predictor.Predictor`, matched greedily to the ground truth.  A missed or
@@ -70,7 +70,8 @@ def object_facts(cfg, obj_id: int) -> ObjectFacts:
         eval_info = bop.load_models_info(eval_info_path)
         if obj_id not in eval_info:
             raise ValueError(f"{eval_info_path} has no obj {obj_id} (but {eval_path} exists)")
-        ev, eval_pts, source = eval_info[obj_id], meshes.load_mesh(eval_path).vertices, "models_eval"
+        ev, eval_pts, source = (eval_info[obj_id], meshes.load_mesh(eval_path).vertices,
+                                "models_eval")
     else:
         ev, eval_pts, source = info[obj_id], pts, "models"
     if cfg.get("add_s_objects", "paper") == "models_info":
@@ -113,7 +114,8 @@ def boxes_for(work: ImageWork, obj_id: int, detections) -> tuple[list, list]:
     return [d[1] for d in dets], [d[2] for d in dets]
 
 
-def gt_code_map(work: ImageWork, labels_dir: str, shape, masks_dir: str | None = None) -> np.ndarray:
+def gt_code_map(work: ImageWork, labels_dir: str, shape,
+                masks_dir: str | None = None) -> np.ndarray:
     """The image's ground-truth code map of the object's instances inside their visible masks
     (-1 elsewhere); masks the dataset lacks are read from ``masks_dir``."""
     gt_map = np.full(shape, -1, np.int32)
@@ -174,7 +176,8 @@ def image_object(work: ImageWork, ordered, facts: ObjectFacts,
         e = {"mssd": {}, "mspd": {}, "add_s": {}}
         for g_id, g, _ in work.instances:
             e["mssd"][g_id] = metrics.mssd(p.R, p.t, g.R, g.t, ev, facts.syms) / d
-            e["mspd"][g_id] = metrics.mspd(p.R, p.t, g.R, g.t, K, ev, facts.syms) * 640.0 / image_width
+            e["mspd"][g_id] = (metrics.mspd(p.R, p.t, g.R, g.t, K, ev, facts.syms)
+                               * 640.0 / image_width)
             e["add_s"][g_id] = metrics.add_s(p.R, p.t, g.R, g.t, facts.points, facts.symmetric) / d
         errors.append(e)
     return matching.ImageObject(work.scene_id, work.im_id, facts.obj_id,
@@ -281,8 +284,8 @@ def evaluate_object(cfg, obj_id: int, out_dir: str, predictor=None, detections=N
     ``cfg.pnp``), or None for ``cfg.pnp`` as it is.  ``use_labels=False`` skips the ground-truth
     code maps (no per-bit errors or bit pictures); ``max_images`` scores only the first images
     that show the object (validation in training); ``pictures_max`` pictures are written to
-    ``{out_dir}/pictures``; ``masks_dir``: where masks the dataset lacks were rendered; ``codes_dir``: the encodings
-    of ``codes_from_labels`` (default: the config's).
+    ``{out_dir}/pictures``; ``masks_dir``: where masks the dataset lacks were rendered;
+    ``codes_dir``: the encodings of ``codes_from_labels`` (default: the config's).
     """
     if not isinstance(solver, pnp.SolverConfig):
         solver = pnp.from_config(cfg, solver)

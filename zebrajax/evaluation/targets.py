@@ -1,6 +1,7 @@
 """Which test instances are scored (``evaluate --targets``).
 
-- ``all``: every instance with visib_fract > ``test_min_visib_fract`` (0.1);
+- ``all``: every instance with visib_fract >= ``test_min_visib_fract`` (0.1), as the BOP
+  toolkit's ``visib_gt_min``;
 - ``bop19``: the BOP'19 targets, ``{dataset_root}/test_targets_bop19.json`` (entries
   ``{"scene_id", "im_id", "obj_id", "inst_count"}``): in each listed image, the object's
   ``inst_count`` most visible instances (LM-O: 1,445 targets in 200 images);
@@ -34,7 +35,7 @@ class Targets:
             return sorted(instances, key=lambda x: -x[2].visib_fract)[:n] if n else []
         if self.images is not None and (scene_id, im_id) not in self.images:
             return []
-        return [x for x in instances if x[2].visib_fract > min_visib]
+        return [x for x in instances if x[2].visib_fract >= min_visib]  # the toolkit's rule
 
 
 ALL = Targets("all")

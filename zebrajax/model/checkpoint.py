@@ -94,6 +94,10 @@ def _newest_intact(mngr: ocp.CheckpointManager, step: int | None, restore):
     """``restore(step)`` of ``step``, or without one of the newest step that reads, warning
     about each damaged newer one; None without any checkpoint."""
     if step is not None:
+        kept = sorted(mngr.all_steps())
+        if step not in kept:
+            raise FileNotFoundError(f"{mngr.directory} has no checkpoint of step {step}; it "
+                                    f"keeps steps {kept}")
         try:
             return restore(step)
         except Exception as e:  # orbax / tensorstore raise many types for a damaged step
@@ -137,7 +141,8 @@ def restore_variables(mngr: ocp.CheckpointManager, abstract_variables: dict,
                       step: int | None = None) -> tuple[int, dict] | None:
     """(step, {"params", "batch_stats"}) of ``step`` (default: the newest intact one), or None
     without any checkpoint.  Reads nothing of the optimizer state."""
-    return _newest_intact(mngr, step, lambda s: (s, _restore_variables(mngr, abstract_variables, s)))
+    return _newest_intact(mngr, step,
+                          lambda s: (s, _restore_variables(mngr, abstract_variables, s)))
 
 
 def _restore_variables(mngr, abstract_variables, step):
@@ -206,7 +211,8 @@ def resolve_workdir(path: str) -> str:
     best/, or a step dir inside them."""
     path = os.path.abspath(os.fspath(path))
     for cand in (path, os.path.dirname(path), os.path.dirname(os.path.dirname(path))):
-        if os.path.isdir(os.path.join(cand, CHECKPOINTS)) or os.path.isdir(os.path.join(cand, BEST)):
+        if (os.path.isdir(os.path.join(cand, CHECKPOINTS))
+                or os.path.isdir(os.path.join(cand, BEST))):
             return cand
     raise FileNotFoundError(f"no zebrajax checkpoint found at {path} (expected a training workdir "
                             "with checkpoints/, e.g. runs/ycbv/obj_000002)")

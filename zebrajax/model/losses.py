@@ -128,7 +128,8 @@ def zebrapose_loss(outputs: dict, batch: dict, hist: jax.Array, step: jax.Array,
     Returns:
       (loss, aux) with aux = {"hist": the updated histogram, "metrics": dict of scalars and
       (n,) - or (K, n) - vectors: mask_loss, code_loss, bit_error (this batch's h; NaN for an
-      object absent from the batch), hist, weights}.
+      object absent from the batch), hist, weights, pred_mask_fraction (pooled over the batch)
+      and, multi-object only, object_mask_fraction (K,): each object's (NaN where absent)}.
 
     Multi-object: each object k has its own h_k (over its samples' pixels), its own EMA row
     (updated only when it is in the batch), weights and hierarchical term L_k (per-digit means
@@ -142,6 +143,7 @@ def zebrapose_loss(outputs: dict, batch: dict, hist: jax.Array, step: jax.Array,
         aux["hist"] = aux["hist"][0]
         for k in ("bit_error", "hist", "weights"):
             aux["metrics"][k] = aux["metrics"][k][0]
+        del aux["metrics"]["object_mask_fraction"]  # = pred_mask_fraction
         return loss, aux
     if obj_index is None:
         raise ValueError(f"a per-object histogram {hist.shape} needs obj_index (each sample's "
@@ -197,5 +199,9 @@ def _per_object_loss(outputs, batch, hist, obj_index, cfg: LossConfig):
     metrics = {"loss": loss, "mask_loss": mask_loss, "code_loss": code_loss,
                "bit_error": jnp.where(present[:, None], bit_error, nan), "hist": new_hist,
                "weights": jnp.where(present[:, None], w, nan),
-               "pred_mask_fraction": jnp.sum(pred) / pred.size}
+               "pred_mask_fraction": jnp.sum(pred) / pred.size,
+               # each object's own predicted-mask fraction (NaN: not in the batch), so that
+               # one object's empty mask is seen beside the others' (the collapse guard)
+               "object_mask_fraction": jnp.where(present, pred_k / (jnp.maximum(count, 1.0)
+                                                                    * (H * W)), nan)}
     return loss, {"hist": new_hist, "metrics": metrics}

@@ -58,6 +58,26 @@ class MaskCollapsed(RuntimeError):
     """The predicted mask was empty at a log step within ``collapse_window`` steps."""
 
 
+def empty_masks(metrics: dict, objects=None) -> str:
+    """Which predicted masks of a log step's batch are empty ("" if none): the batch's (one
+    object), or each object's own (a multi-object network: one object's empty mask is a
+    collapse even while the others' keep the pooled fraction above 0)."""
+    if objects is None:
+        return "the batch" if float(np.asarray(metrics["pred_mask_fraction"])) == 0.0 else ""
+    frac = np.asarray(metrics["object_mask_fraction"], np.float64)
+    empty = [int(o) for o, f in zip(objects, frac) if np.isfinite(f) and f == 0.0]
+    return ", ".join(f"obj {o}" for o in empty)
+
+
+def check_object_ids(obj_ids, objects, label: str) -> None:
+    """Every sample's obj id is one of the network's heads (``objects``): an id outside them would
+    otherwise train head 0 (``network.object_index``)."""
+    unknown = sorted(set(np.asarray(obj_ids).reshape(-1).tolist()) - {int(o) for o in objects})
+    if unknown:
+        raise ValueError(f"{label}: the batch holds obj ids {unknown}, which this network has no "
+                         f"head for (its objects: {[int(o) for o in objects]})")
+
+
 COLLAPSED_PREFIX = "collapsed_"  # {obj workdir}/collapsed_{k}/: attempt k, set aside
 
 
@@ -235,6 +255,8 @@ def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = T
     try:
         for step in range(start, cfg.num_steps):
             host_batch = next(it)
+            if multi:
+                check_object_ids(host_batch["obj_id"], obj_ids, label)
             if jax.process_count() > 1:  # every host builds batch k; each feeds its own rows
                 rows = sharding.process_slice(gbatch)
                 host_batch = {k: v[rows] for k, v in host_batch.items()}
@@ -258,11 +280,13 @@ def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = T
                 last = {k: float(np.asarray(v)) for k, v in host.items() if np.ndim(v) == 0}
                 bar.set_postfix(loss=f"{last['loss']:.4f}", mask=f"{last['mask_loss']:.4f}",
                                 code=f"{last['code_loss']:.4f}")
-                if guard and done <= guard and last["pred_mask_fraction"] == 0.0:
-                    raise MaskCollapsed(
-                        f"{label}: the predicted mask is empty at step {done} (attempt "
-                        f"{attempt}): the code loss has no pixel, and the L1 mask loss's "
-                        "gradient vanishes once every logit is far below 0")
+                if guard and done <= guard:
+                    empty = empty_masks(host, obj_ids if multi else None)
+                    if empty:
+                        raise MaskCollapsed(
+                            f"{label}: the predicted mask of {empty} is empty at step {done} "
+                            f"(attempt {attempt}): the code loss has no pixel, and the L1 mask "
+                            "loss's gradient vanishes once every logit is far below 0")
             if is_val:
                 summary = validator(done, state.variables, it.get_state())
                 writer.write_validation(done, summary)
