@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from zebrajax.evaluation import matching, metrics, scoring
-from zebrajax.formats import bop
+from zebrajax.formats import bop, results
 from zebrajax.pose.predictor import Pose
 
 MSSD_TH = metrics.bop_thresholds()["mssd"]
@@ -234,7 +234,7 @@ def toolkit_ar_on_csv(bop_toolkit, root, csv_path, objects) -> dict:
         info = {int(k): v for k, v in json.load(f).items()}
     with open(os.path.join(root, "test_targets_bop19.json")) as f:
         targets = json.load(f)
-    rows = metrics.read_bop_csv(csv_path)
+    rows = results.read_bop_csv(csv_path)
     pts = {o: meshes.load_mesh(os.path.join(root, "models_eval", f"obj_{o:06d}.ply")).vertices
            for o in objects}
     syms = {o: misc.get_symmetry_transformations(info[o], 0.01) for o in objects}

@@ -11,7 +11,7 @@ from zebrajax import config
 from zebrajax import evaluate
 from zebrajax import predict
 from zebrajax import train
-from zebrajax.evaluation import detections
+from zebrajax.formats import detections, results
 from zebrajax.evaluation import report
 from zebrajax.evaluation import scoring
 from zebrajax.surface import codes as codes_lib
@@ -173,7 +173,7 @@ def _check_against_files(root, out, res):
     pts = meshes.load_mesh(bop.model_path(root / "models", 1)).vertices
     d = bop.load_models_info(root / "models" / "models_info.json")[1].diameter
     (csv,) = out.glob("zebrajax_*-test.csv")
-    rows = [r for r in metrics.read_bop_csv(csv) if r["obj_id"] == 1]
+    rows = [r for r in results.read_bop_csv(csv) if r["obj_id"] == 1]
     hits = 0
     for key, inst in gts.items():
         matched = set()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from zebrajax.evaluation import metrics
-from zebrajax.formats import bop
+from zebrajax.formats import bop, results
 
 
 def _rz(a):
@@ -87,13 +87,13 @@ def test_bop_csv_round_trip(tmp_path):
     rows = [{"scene_id": 2, "im_id": 3, "obj_id": 1, "score": 0.9, "R": np.eye(3),
              "t": np.array([1.5, -2.0, 600.0]), "time": 0.25}]
     p = str(tmp_path / "zebrajax_lmo-test.csv")
-    metrics.write_bop_csv(p, rows)
+    results.write_bop_csv(p, rows)
     text = open(p).read().splitlines()
     assert text[0] == "scene_id,im_id,obj_id,score,R,t,time"
     assert len(text[1].split(",")) == 7
-    back = metrics.read_bop_csv(p)
+    back = results.read_bop_csv(p)
     np.testing.assert_allclose(back[0]["t"], rows[0]["t"])
     np.testing.assert_allclose(back[0]["R"], np.eye(3))
     with open(p, "w", encoding="utf-8-sig") as f:  # a BOM (as merge_csv.py writes) is tolerated
         f.write("\n".join(text) + "\n")
-    assert metrics.read_bop_csv(p)[0]["im_id"] == 3
+    assert results.read_bop_csv(p)[0]["im_id"] == 3

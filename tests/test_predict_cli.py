@@ -11,6 +11,7 @@ import pytest
 
 from zebrajax import predict
 from zebrajax.evaluation import metrics
+from zebrajax.formats import results
 from zebrajax.pose import photos
 from tests.test_predict import K, _bbox, _pose, _render, oracle
 
@@ -67,7 +68,7 @@ def test_photos_in_poses_and_overlays_out(monkeypatch, scene, capsys):
     assert rc == 0, io.err
     assert "obj 99 (1)" in io.err and "holds [1]" in io.err  # the skipped object, named
     assert "posed 1 of 2 detections in 2 images" in io.out
-    rows = metrics.read_bop_csv(str(out / "poses.csv"))
+    rows = results.read_bop_csv(str(out / "poses.csv"))
     (row,) = rows  # the oracle's pose; the box at the border of image 7 fails (left out)
     assert (row["scene_id"], row["im_id"], row["obj_id"]) == (2, 5, 1)
     assert metrics.re(row["R"], scene["R"]) < 1.0 and metrics.te(row["t"], scene["t"]) < 5.0

@@ -4,6 +4,7 @@ recall by visibility."""
 import numpy as np
 
 from zebrajax.evaluation import matching, metrics, scoring
+from zebrajax.formats import results
 
 
 def test_one_time_per_image_is_the_sum_over_its_objects(tmp_path):
@@ -16,7 +17,7 @@ def test_one_time_per_image_is_the_sum_over_its_objects(tmp_path):
     out = scoring.per_image_times(rows, times)
     assert [r["time"] for r in out] == [0.1 + 0.3 + 0.05, 0.1 + 0.3 + 0.05, 0.2]
     path = tmp_path / "x_lmo-test.csv"
-    metrics.write_bop_csv(str(path), out)
+    results.write_bop_csv(str(path), out)
     by_image = {}
     for line in path.read_text().splitlines()[1:]:
         scene, im, *_, time = line.split(",")

@@ -18,6 +18,8 @@ Layer 0, geometry and formats (NumPy; no jax):
   formats/          files
     bop             BOP dataset I/O and per-dataset facts (objects, symmetries)
     codemap         lossless code-map PNGs, BOP masks
+    detections      detection files (BOP'22 list, legacy dict), bad entries skipped by name
+    results         the BOP results CSV (BOP19 submissions)
 
 Layer 1, rendering (pyrender over EGL, headless):
   rendering/gl        the OpenGL platform and pyrender's fixes
@@ -39,7 +41,10 @@ Layer 2, data (grain; no jax):
 Layer 3, the model:
   model/network     the Flax encoder-decoder (``NetConfig``, ``ZebraPoseNet``, input normalisation)
   model/efficientnet the EfficientNet family (B4, Lite0): MBConv, stage table, classifier, encoder
-  model/losses      the mask L1 + hierarchical BCE with the carried EMA histogram (``LossConfig``)
+  model/cpu_conv    convolutions whose backward pass is fast on XLA:CPU (``net.conv_impl="cpu"``):
+                    kernel gradients as per-tap matrix products, depthwise convolutions
+  model/losses      the mask loss (``loss.mask_loss``: "l1", the official, or "bce") + the
+                    hierarchical BCE with the carried EMA histogram (``LossConfig``)
   model/checkpoint  a network's workdir: Orbax checkpoints (variables apart from optimizer state),
                     best/, encoding.npz
   model/interop     official tensor names and layouts <-> Flax
@@ -52,26 +57,31 @@ Layer 3, the model:
 Layer 4, training and inference, side by side (neither imports the other):
   training/state    ``TrainState`` (params, BN statistics, Adam state, step, EMA histogram)
   training/step     the pure, jitted train step
+  training/color    the official colour augmentation on the device, in the jitted step
+                    (``augment_on_device``)
   training/loop     the resumable loop; validation is injected (``train_all``)
   training/resume   a resumed run's config against the saved one
   training/logger   metrics.jsonl + TensorBoard, process 0 only
   training/sharding data parallel over devices and hosts
   pose/pnp          2D-3D correspondences on device, OpenCV PnP through ``jax.pure_callback``
   pose/predictor    ``Predictor``: crops, network, lookup, PnP; ``load`` reads variables only
+  pose/photos       pose a folder of photos (``python -m zebrajax.predict RUN --images ...``):
+                    image ids, cameras, then poses.csv (BOP19), poses.json and overlays
 
 Layer 5, evaluation:
-  evaluation/metrics     ADD(-S), MSSD, MSPD, AUC, the BOP CSV
+  evaluation/metrics     ADD(-S), MSSD, MSPD, AUC
   evaluation/scoring     one object on a split: instances, boxes, errors, scores
   evaluation/matching    the BOP toolkit's per-threshold matching, recall and AR
   evaluation/stats       seed statistics of sweeps: mean, sd, t interval, paired difference
   evaluation/report      every object of a config; results.json/csv, pictures
   evaluation/validation  the validator of training that keeps best/
   evaluation/targets     which instances are scored (BOP19 targets, keyframes, all)
-  evaluation/detections, pictures, label_net (ground-truth codes in place of the network)
+  evaluation/pictures, label_net (ground-truth codes in place of the network)
 
 Layer 6, entry points (``python -m zebrajax.X``) and the public API:
   train, evaluate, sweep, encode, synthesize, render_labels, convert; ``predict`` (the
-  inference API: ``predict.load(workdir).predict(image, K, boxes)``).
+  inference API: ``predict.load(workdir).predict(image, K, boxes)``, and the command that poses
+  a folder of photos).
 """
 
 __version__ = "0.1.0"

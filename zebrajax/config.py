@@ -14,6 +14,7 @@ configures, whose fields are exactly the section's keys; this file holds every d
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import os
 import sys
@@ -240,7 +241,8 @@ def apply_overrides(cfg: ml_collections.ConfigDict, overrides) -> ml_collections
         leaf = parts[-1]
         if leaf not in node:
             close = [k for k in node.keys() if k[:3] == leaf[:3]]
-            raise KeyError(f"unknown config key {key!r}" + (f"; did you mean {close}?" if close else ""))
+            raise KeyError(f"unknown config key {key!r}"
+                           + (f"; did you mean {close}?" if close else ""))
         if isinstance(value, str):
             value = _parse(value, node[leaf], key)
         with node.unlocked():
@@ -381,6 +383,15 @@ def batch_size(cfg) -> int:
 # What the command-line tools report as one "error: ..." line (exit status 2) instead of a
 # traceback: a bad value, a missing or existing file, a missing optional package.
 USER_ERRORS = (KeyError, ValueError, FileNotFoundError, FileExistsError, ImportError)
+
+
+def checkpoint_arg(value: str) -> str | int:
+    """A ``--checkpoint`` value: "auto", "best", "last" or a step number (an int)."""
+    if value in ("auto", "best", "last"):
+        return value
+    if value.isdigit():
+        return int(value)
+    raise argparse.ArgumentTypeError(f"expected auto, best, last or a step number, got {value!r}")
 
 
 def cli_error(e: BaseException, code: int = 2) -> int:

@@ -17,20 +17,21 @@ the key.
 The output folder looks like a training workdir that :func:`zebrajax.predict.load` opens:
 
 - ``checkpoints/<step>/``: an Orbax checkpoint of the weights and BatchNorm statistics only (no
-  optimizer state: the official one is not converted, and none is made up) at ``step`` = the official
-  ``iteration_step`` (0 for a bare state dict), with a config whose ``num_steps`` is that step,
-  so ``zebrajax.train`` treats the workdir as finished;
+  optimizer state: the official one is not converted, and none is made up) at ``step`` = the
+  official ``iteration_step`` (0 for a bare state dict), with a config whose ``num_steps`` is that
+  step, so ``zebrajax.train`` treats the workdir as finished;
 - the config: ``zebrajax.config.base()`` with the network read from the weights, ``objects =
   (obj_id,)`` and **``input_bgr = True``**: the official network was fed BGR crops normalised
-  with the RGB ImageNet statistics, and the predictor reproduces
-  that.  ``key=value`` overrides set other fields, e.g. ``crop_method=crop_resize`` for the
-  paper checkpoints (the BOP ones used ``crop_square_resize``, the default);
+  with the RGB ImageNet statistics, and the predictor reproduces that.  ``key=value`` overrides
+  set other fields, e.g. ``crop_method=crop_resize`` for the paper checkpoints (the BOP ones used
+  ``crop_square_resize``, the default);
 - ``encoding.npz`` when ``--codes`` is given: a zebrajax encoding ``.npz``, or the official
-  lookup table ``Class_CorresPointXXXXXX.txt`` (see :func:`zebrajax.surface.official.read_official_codes`).  An official
-  model predicts the *official* codes, so poses need the official table (or an encoding made
-  with the same splits); a zebrajax encoding of the same mesh has different codes.  Without
-  ``--codes`` the predictor gives :meth:`~zebrajax.predict.Predictor.raw_outputs` only and
-  ``predict()`` says what is missing;
+  lookup table ``Class_CorresPointXXXXXX.txt`` (see
+  :func:`zebrajax.surface.official.read_official_codes`).  An official model predicts the
+  *official* codes, so poses need the official table (or an encoding made with the same splits);
+  a zebrajax encoding of the same mesh has different codes.  Without ``--codes`` the predictor
+  gives :meth:`~zebrajax.predict.Predictor.raw_outputs` only and ``predict()`` says what is
+  missing;
 - ``converted.json``: where the weights came from (path, sha256, iteration_step, best_score).
 
 The object id: ``--obj-id``, else the ``obj_XXXXXX`` name of ``--out``, else 0 (unknown).
@@ -100,7 +101,8 @@ def write_workdir(out: str, variables, cfg, step: int = 0, codes: str | None = N
         if enc.bits != cfg.net.bits:
             raise ValueError(f"{codes}: {enc.bits}-bit codes, the network has {cfg.net.bits}")
     abstract = network.abstract_variables(network.make_net(cfg), cfg.input_size)
-    variables = {c: jax.tree.map(jnp.asarray, dict(variables[c])) for c in ("params", "batch_stats")}
+    variables = {c: jax.tree.map(jnp.asarray, dict(variables[c]))
+                 for c in ("params", "batch_stats")}
     if jax.tree.structure(abstract) != jax.tree.structure(variables) or any(
             (a.shape, a.dtype) != (b.shape, b.dtype)
             for a, b in zip(jax.tree.leaves(abstract), jax.tree.leaves(variables))):

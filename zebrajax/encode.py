@@ -3,9 +3,9 @@
     python -m zebrajax.encode --models BOP/lmo/models --out BOP/lmo/zebrajax_codes [--bits 16]
     python -m zebrajax.encode --demo --out /tmp/zebrajax_demo      # the built-in demo objects
 
-Writes ``OUT/obj_XXXXXX.npz`` per object (format: ``zebrajax.surface.encoding.save``).  Objects already
-encoded with the same settings are skipped unless ``--force``; a file made with other settings is
-an error (re-run with ``--force`` to replace it).
+Writes ``OUT/obj_XXXXXX.npz`` per object (format: ``zebrajax.surface.encoding.save``).  Objects
+already encoded with the same settings are skipped unless ``--force``; a file made with other
+settings is an error (re-run with ``--force`` to replace it).
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ from zebrajax.surface.folder import encode_folder, find_models
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m zebrajax.encode", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m zebrajax.encode",
+                                description=__doc__.split("\n\n")[0])
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--models", help="BOP models folder with obj_XXXXXX.ply files (mm)")
     src.add_argument("--demo", action="store_true", help="encode the built-in demo objects")
@@ -46,9 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         if r["status"] == "encoded":
             print(
-                f"obj {r['obj_id']:>3}: {r['vertices_before']:>7} -> {r['vertices_after']:>7} vertices "
+                f"obj {r['obj_id']:>3}: {r['vertices_before']:>7} -> "
+                f"{r['vertices_after']:>7} vertices "
                 f"({r['subdivisions']} subdivisions), 2^{args.bits} groups of "
-                f"{r['group_size'][0]}-{r['group_size'][1]} vertices, {r['seconds']:.2f} s -> {r['path']}"
+                f"{r['group_size'][0]}-{r['group_size'][1]} vertices, "
+                f"{r['seconds']:.2f} s -> {r['path']}"
             )
             if r["dropped_vertices"]:
                 print(f"         {r['dropped_vertices']} vertices that no face uses were left out")

@@ -17,14 +17,6 @@ from zebrajax.evaluation import report
 from zebrajax.pose import pnp
 
 
-def _checkpoint_arg(value: str) -> str | int:
-    if value in ("auto", "best", "last"):
-        return value
-    if value.isdigit():
-        return int(value)
-    raise argparse.ArgumentTypeError(f"expected auto, best, last or a step number, got {value!r}")
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m zebrajax.evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("config")
@@ -36,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--codes-from-labels", action="store_true",
                    help="ground-truth code maps and visible masks instead of the network")
     p.add_argument("--ignore-bits", type=int, default=0)
-    p.add_argument("--checkpoint", default="auto", type=_checkpoint_arg,
+    p.add_argument("--checkpoint", default="auto", type=config_lib.checkpoint_arg,
                    help="auto (the best by validation if training kept one, else the last), "
                         "best, last, or a step number (a learning curve's point)")
     p.add_argument("--targets", default="auto",

@@ -22,7 +22,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from zebrajax import config as config_lib
 from zebrajax.model.checkpoint import ENCODING_FILE
+from zebrajax.pose import photos, pnp
 from zebrajax.pose.predictor import (ObjectRouter, Pose, Predictor, check_image, check_K,
                                      from_variables, load, pose_problem)
 
@@ -31,10 +33,6 @@ __all__ = ["ENCODING_FILE", "ObjectRouter", "Pose", "Predictor", "check_K", "che
 
 
 def main(argv: list[str] | None = None) -> int:
-    from zebrajax import config as config_lib
-    from zebrajax.evaluate import _checkpoint_arg
-    from zebrajax.pose import photos, pnp
-
     p = argparse.ArgumentParser(
         prog="python -m zebrajax.predict",
         description="Pose the detections of photos with a trained (or converted) run.")
@@ -51,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--K", default=None, help="fx,fy,cx,cy of the one camera of all images")
     p.add_argument("--solver", default=None, choices=pnp.SOLVERS,
                    help="default: the run's pnp.solver")
-    p.add_argument("--checkpoint", default="auto", type=_checkpoint_arg,
+    p.add_argument("--checkpoint", default="auto", type=config_lib.checkpoint_arg,
                    help="auto, best, last or a step number")
     p.add_argument("--min-score", type=float, default=0.0,
                    help="pose only detections with at least this score")

@@ -21,7 +21,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--split", required=True, help="split folder, e.g. train_pbr or test")
     p.add_argument("--codes", default=None, help="surface encodings (default ROOT/zebrajax_codes)")
     p.add_argument("--out", default=None, help="code-map folder (default ROOT/SPLIT_codes)")
-    p.add_argument("--objects", default="", help="comma-separated obj ids to label (default: every object of the split)")
+    p.add_argument("--objects", default="",
+                   help="comma-separated obj ids to label (default: every object of the split)")
     p.add_argument("--scenes", default="", help="comma-separated scene ids (default: all)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--backend", default=None, choices=["egl", "osmesa"], help="OpenGL platform")

@@ -75,7 +75,8 @@ def load_sweep(path: str, arg: str | None = None, overrides=()) -> list[dict]:
     built (and so checked: unknown keys and mistyped values are errors naming the point)."""
     module = config_lib.load_module(path)
     if not hasattr(module, "sweep"):
-        raise ValueError(f"{path}: a sweep config must define sweep(arg=None) yielding override dicts")
+        raise ValueError(f"{path}: a sweep config must define sweep(arg=None) yielding override "
+                         "dicts")
     points, names = [], set()
     for i, ov in enumerate(module.sweep(arg)):
         if not isinstance(ov, dict):
@@ -199,11 +200,13 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
                     with open(res_path) as f:
                         res = json.load(f)
                 else:
-                    res = report.run(cfg, pdir, detections, solver, ignore_bits=int(cfg.net.bits) - b,
-                                       out_dir=out, progress=progress,
-                                       labels=first and b == int(cfg.net.bits))
+                    res = report.run(cfg, pdir, detections, solver,
+                                     ignore_bits=int(cfg.net.bits) - b,
+                                     out_dir=out, progress=progress,
+                                     labels=first and b == int(cfg.net.bits))
                 if b == int(cfg.net.bits) and first:
-                    rates = [v["per_bit_error"] for v in res["objects"].values() if v["per_bit_error"]]
+                    rates = [v["per_bit_error"] for v in res["objects"].values()
+                             if v["per_bit_error"]]
                     per_bit.setdefault(p["name"], [])
                     if rates:
                         per_bit[p["name"]].append(np.mean(np.array(rates), 0))
@@ -299,9 +302,10 @@ def seed_tables(result: dict) -> list[str]:
                 f"point > {pts[0]}? |", "|---|---|---|---|---|---|---|"]
         for e in sorted(diffs, key=lambda e: (pts.index(e["point"]), e["solver"], -e["bits_used"])):
             d = e["vs_reference"]
-            lo, hi = (f"{100 * d['lo']:+.1f}", f"{100 * d['hi']:+.1f}") if d["n"] > 1 else ("-", "-")
-            out.append(f"| {e['point']} | {e['solver']} | {e['bits_used']} | {100 * d['mean']:+.1f} "
-                       f"| [{lo}, {hi}] | {d['n']} | {d['verdict']} |")
+            lo, hi = ((f"{100 * d['lo']:+.1f}", f"{100 * d['hi']:+.1f}") if d["n"] > 1
+                      else ("-", "-"))
+            out.append(f"| {e['point']} | {e['solver']} | {e['bits_used']} "
+                       f"| {100 * d['mean']:+.1f} | [{lo}, {hi}] | {d['n']} | {d['verdict']} |")
     s0 = solvers[0]
     used = sorted({e["bits_used"] for e in st if e["solver"] == s0})
     if len(used) > 1:
@@ -351,10 +355,12 @@ def tables(result: dict) -> str:
     if len(used) > 1:
         by = {(r["point"], r["bits_used"]): r for r in rows if r["solver"] == s0}
         out += ["", f"### ADD(-S) recall % by bits used ({s0}; Fig. 4b)", "",
-                "| point | " + " | ".join(str(b) for b in used) + " |", "|---" * (len(used) + 1) + "|"]
+                "| point | " + " | ".join(str(b) for b in used) + " |",
+                "|---" * (len(used) + 1) + "|"]
         for p in pts:
             out.append(f"| {p} | " + " | ".join(
-                f"{100 * by[(p, b)]['add_s_recall']:.1f}" if (p, b) in by else "-" for b in used) + " |")
+                f"{100 * by[(p, b)]['add_s_recall']:.1f}" if (p, b) in by else "-"
+                for b in used) + " |")
     return "\n".join(out + _per_bit_table(result)) + "\n"
 
 
@@ -364,9 +370,11 @@ def _per_bit_table(result: dict) -> list[str]:
     if pb:
         n = max(len(v) for v in pb.values())
         out += ["", "### Error rate per bit position (test split, GT visible mask; Fig. 4c)", "",
-                "| point | " + " | ".join(str(j) for j in range(1, n + 1)) + " |", "|---" * (n + 1) + "|"]
+                "| point | " + " | ".join(str(j) for j in range(1, n + 1)) + " |",
+                "|---" * (n + 1) + "|"]
         for p, v in pb.items():
-            out.append(f"| {p} | " + " | ".join([f"{x:.3f}" for x in v] + ["-"] * (n - len(v))) + " |")
+            out.append(f"| {p} | "
+                       + " | ".join([f"{x:.3f}" for x in v] + ["-"] * (n - len(v))) + " |")
     return out
 
 
@@ -476,12 +484,15 @@ def _points_plot(plt, workdir: str, result: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m zebrajax.sweep", description=__doc__.split("\n\n")[0])
-    p.add_argument("config", help="a sweep config (get_config + sweep), e.g. experiments/ablation_radix.py")
+    p = argparse.ArgumentParser(prog="python -m zebrajax.sweep",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("config",
+                   help="a sweep config (get_config + sweep), e.g. experiments/ablation_radix.py")
     p.add_argument("overrides", nargs="*", help="key=value overrides applied to every point")
     p.add_argument("--workdir", default=None, help="default runs/<config file name>[_<config arg>]")
     p.add_argument("--config-arg", default=None, help="argument of get_config(arg) and sweep(arg)")
-    p.add_argument("--solvers", default=None, help="comma-separated (default: the config's SWEEP_EVAL)")
+    p.add_argument("--solvers", default=None,
+                   help="comma-separated (default: the config's SWEEP_EVAL)")
     p.add_argument("--bits-used", default=None, help="comma-separated bit counts for truncation")
     p.add_argument("--detections", default=None, help="BOP'22 or legacy detections for evaluation")
     p.add_argument("--no-train", action="store_true", help="only evaluate points already trained")
@@ -489,7 +500,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="comma-separated seeds: every point at each (default: SWEEP_EVAL's)")
     args = p.parse_intermixed_args(argv)
     stem = os.path.splitext(os.path.basename(args.config))[0]
-    workdir = args.workdir or os.path.join("runs", stem + (f"_{args.config_arg}" if args.config_arg else ""))
+    workdir = args.workdir or os.path.join(
+        "runs", stem + (f"_{args.config_arg}" if args.config_arg else ""))
     solvers = args.solvers.split(",") if args.solvers else None
     bits_used = [int(b) for b in args.bits_used.split(",")] if args.bits_used else None
     try:

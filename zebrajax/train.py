@@ -34,7 +34,8 @@ def train_and_evaluate(cfg, workdir: str, progress: bool = True, allow_config_ch
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m zebrajax.train", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m zebrajax.train",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("config", help="experiment file with get_config(), e.g. experiments/ycbv.py")
     p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. num_steps=1000")
     p.add_argument("--workdir", default=None, help="output folder (default runs/<config name>)")
@@ -47,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_lib.load(args.config, args.overrides, args.config_arg)
     except config_lib.USER_ERRORS as e:
         return config_lib.cli_error(e)
-    workdir = args.workdir or os.path.join("runs", os.path.splitext(os.path.basename(args.config))[0])
+    workdir = args.workdir or os.path.join(
+        "runs", os.path.splitext(os.path.basename(args.config))[0])
     try:
         allowed = tuple(k.strip() for k in args.allow_config_change.split(",") if k.strip())
         results = train_and_evaluate(cfg, workdir, allow_config_change=allowed)

@@ -8,10 +8,11 @@ Pieces, in the order data flows:
    (full image, masks, code map, pose, K, bbox_visib).
    :class:`ObjectsSource` joins the sources of several objects (balanced or proportional), for
    a multi-object network's mixed-object batches.
-3. :func:`make_train_dataset`: a ``MapDataset`` whose element k is training batch k, mixing several
-   sources in a fixed number of rows per batch (e.g. 8 real + 24 pbr, the paper's LM-O batch), with
-   :class:`zebrajax.data.transforms.TrainTransform` applied to every row.  Infinite, and batch k is a
-   pure function of (seed, k): see :class:`MixedBatchSampler` for the exact rule.
+3. :func:`make_train_dataset`: a ``MapDataset`` whose element k is training batch k, mixing
+   several sources in a fixed number of rows per batch (e.g. 8 real + 24 pbr, the paper's LM-O
+   batch), with :class:`zebrajax.data.transforms.TrainTransform` applied to every row.  Infinite,
+   and batch k is a pure function of (seed, k): see :class:`MixedBatchSampler` for the exact
+   rule.
 4. :func:`make_train_iterator`: ``to_iter_dataset`` + optional ``mp_prefetch`` workers; its state is
    JSON-serialisable and restores to exactly the next batch.
 5. :func:`make_eval_dataset`: one element per sample, in index order, no shuffling.

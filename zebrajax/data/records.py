@@ -5,9 +5,9 @@ PNGs and a 24-bit code-map PNG every time it is read (about 10 ms of the 19 ms a
 sample costs).  :func:`build` decodes each instance once and stores the part of the image that
 any training crop of it can read (the *window*, see :func:`window`), at the image's own
 resolution, in three flat memory-mapped arrays; :class:`RecordSource` reads a sample back by
-copying its slices of those arrays, with no decoding.  Its elements are the raw sample restricted to the
-window, plus ``origin`` (the window's top-left pixel in the full image) and ``image_size`` (the
-full image's (W, H)), which :func:`zebrajax.data.transforms.crop_sample` and
+copying its slices of those arrays, with no decoding.  Its elements are the raw sample restricted
+to the window, plus ``origin`` (the window's top-left pixel in the full image) and ``image_size``
+(the full image's (W, H)), which :func:`zebrajax.data.transforms.crop_sample` and
 :func:`zebrajax.data.augment.color_augment` use to give the same crops, labels and colour
 augmentation as on the full image (see those functions for what is exact and what is equal in
 distribution).
@@ -123,7 +123,8 @@ def fingerprint(index: pipeline.SampleIndex, reach: Reach, code_bits: int) -> st
             try:
                 st = os.stat(path)
             except FileNotFoundError:
-                raise FileNotFoundError(f"instance records: source file not found: {path}") from None
+                raise FileNotFoundError(
+                    f"instance records: source file not found: {path}") from None
             h.update(f"{path}:{st.st_size}:{st.st_mtime_ns};".encode())
     return h.hexdigest()
 
@@ -182,7 +183,8 @@ def build(index: pipeline.SampleIndex, reach: Reach, code_bits: int, progress: b
     rows = np.load(os.path.join(out, "windows.npy"), mmap_mode="r+")
     pixels = int(meta["pixels"])
     files = []
-    for name, b in zip(names, bytes_per_px):  # drop what a killed build wrote after its last advance
+    # drop what a killed build wrote after its last advance
+    for name, b in zip(names, bytes_per_px):
         f = open(os.path.join(out, name), "r+b")
         f.truncate(pixels * b)
         f.seek(pixels * b)
@@ -268,8 +270,8 @@ class RecordSource:
             self._maps = (np.load(os.path.join(f, "windows.npy")),
                           np.memmap(os.path.join(f, "rgb.u8"), np.uint8, "r", shape=(3 * px,)),
                           np.memmap(os.path.join(f, "masks.u8"), np.uint8, "r", shape=(px,)),
-                          np.memmap(os.path.join(f, "codes.bin"), np.dtype(self._meta["code_dtype"]),
-                                    "r", shape=(px,)))
+                          np.memmap(os.path.join(f, "codes.bin"),
+                                    np.dtype(self._meta["code_dtype"]), "r", shape=(px,)))
         return self._maps
 
     def __getitem__(self, i) -> dict:

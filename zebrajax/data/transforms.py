@@ -117,7 +117,8 @@ def _check_options(input_size: int, method: str) -> None:
 
 
 class TrainTransform(grain.transforms.RandomMap):
-    """Raw :class:`zebrajax.data.pipeline.BopSource` sample -> training sample (see :func:`crop_sample`).
+    """Raw :class:`zebrajax.data.pipeline.BopSource` sample -> training sample
+    (see :func:`crop_sample`).
 
     Steps, with the sample's rng: colour augmentation of the full image (``augment_color``, p 0.8)
     -> zoom-in box around ``bbox_visib`` (``zoom_in``; else :func:`pad_box`) -> crops.  The rng is

@@ -11,8 +11,8 @@ from zebrajax.surface import codes as codes_lib
 
 
 def label_apply_fn(code_map: np.ndarray, bits: int):
-    """An ``apply_fn`` for :class:`zebrajax.pose.predictor.Predictor` that crops a full-image code map
-    (-1 = background) with the affines: +-10 logits for the mask and for every bit."""
+    """An ``apply_fn`` for :class:`zebrajax.pose.predictor.Predictor` that crops a full-image
+    code map (-1 = background) with the affines: +-10 logits for the mask and for every bit."""
     def apply_fn(images, crops):
         s = images.shape[1] // 2
         masks, logits = [], []

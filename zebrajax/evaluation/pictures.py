@@ -18,7 +18,8 @@ def overlay(image, K, est, gt, pts) -> np.ndarray:
         if R is None:
             continue
         uv = np.round(metrics.project(K, metrics.transform_points(R, t, sub))).astype(int)
-        ok = (uv[:, 0] >= 0) & (uv[:, 0] < out.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < out.shape[0])
+        ok = ((uv[:, 0] >= 0) & (uv[:, 0] < out.shape[1])
+              & (uv[:, 1] >= 0) & (uv[:, 1] < out.shape[0]))
         out[uv[ok, 1], uv[ok, 0]] = col
     return out
 
@@ -46,9 +47,11 @@ def histogram_picture(rates: np.ndarray, title: str = "per-bit error rate") -> n
         x0 = m + 40 * j + 6
         h = int((H - 2 * m) * (0 if not np.isfinite(r) else r) / top)
         cv2.rectangle(img, (x0, H - m - h), (x0 + 26, H - m), (60, 90, 200), -1)
-        cv2.putText(img, str(j + 1), (x0 + 4, H - m + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        cv2.putText(img, str(j + 1), (x0 + 4, H - m + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    (0, 0, 0), 1)
     cv2.line(img, (m, H - m), (W - m // 2, H - m), (0, 0, 0), 1)
-    cv2.putText(img, f"{title} (max {top:.2f})", (m, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+    cv2.putText(img, f"{title} (max {top:.2f})", (m, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                (0, 0, 0), 1)
     return img
 
 

@@ -32,7 +32,8 @@ import sys
 import numpy as np
 
 from zebrajax import config
-from zebrajax.evaluation import detections, metrics, pictures, scoring
+from zebrajax.evaluation import metrics, pictures, scoring
+from zebrajax.formats import detections, results
 from zebrajax.evaluation import targets as targets_lib
 from zebrajax.formats import bop
 from zebrajax.model import checkpoint as ckpt_lib
@@ -170,7 +171,7 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         b19 = mean["bop19"]
         f.write(f"pooled_{b19['pooling']},{b19['targets']},,,,{b19['ar_mssd']:.4f},"
                 f"{b19['ar_mspd']:.4f},\n")
-    metrics.write_bop_csv(os.path.join(out_dir, f"{METHOD}_{cfg.dataset}-{split}.csv"),
+    results.write_bop_csv(os.path.join(out_dir, f"{METHOD}_{cfg.dataset}-{split}.csv"),
                           scoring.per_image_times(rows, image_times))
     rates = [v["per_bit_error"] for v in per_obj.values() if v["per_bit_error"]]
     if rates:

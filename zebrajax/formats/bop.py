@@ -1,9 +1,9 @@
 """BOP dataset I/O and the table of per-dataset facts.
 
 Everything is in millimetres, poses are model -> camera (p_cam = R p_model + t), K is the per-image
-``cam_K`` (the BOP format: ``scene_gt.json``, ``scene_camera.json``, ``scene_gt_info.json``).  Readers never skip silently: a missing or
-malformed file is a ``ValueError`` (``FileNotFoundError`` for missing files, which is one) that names
-the expected path.
+``cam_K`` (the BOP format: ``scene_gt.json``, ``scene_camera.json``, ``scene_gt_info.json``).
+Readers never skip silently: a missing or malformed file is a ``ValueError``
+(``FileNotFoundError`` for missing files, which is one) that names the expected path.
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ class DatasetInfo:
     Attributes:
       name: BOP short name (the folder name).
       obj_ids: the dataset's object ids (BOP toolkit ``dataset_params``).
-      symmetric_obj_ids: the list used for ADD(-S) in the ZebraPose paper (``common_dataset_info.py``
-        of the official code, PoseCNN's list for YCB-V).  Compare with published ZebraPose numbers
-        with this one.
+      symmetric_obj_ids: the list used for ADD(-S) in the ZebraPose paper
+        (``common_dataset_info.py`` of the official code, PoseCNN's list for YCB-V).  Compare with
+        published ZebraPose numbers with this one.
       bop_symmetric_obj_ids: the BOP toolkit's ``symmetric_obj_ids`` (its "ad" error).
       image_size: (width, height) of the test images.
       train_splits: BOP training splits that exist for the dataset.
@@ -273,7 +273,8 @@ def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
 def symmetry_transforms(
     info: ModelInfo, max_sym_disc_step: float = 0.01
 ) -> list[dict[str, np.ndarray]]:
-    """The object's symmetry set, as the BOP toolkit builds it (``misc.get_symmetry_transformations``).
+    """The object's symmetry set, as the BOP toolkit builds it
+    (``misc.get_symmetry_transformations``).
 
     Discrete set: the identity plus each listed 4x4.  Each continuous symmetry is discretised into
     ``n = ceil(pi / max_sym_disc_step)`` rotations by ``k * 2 pi / n`` about its axis through its
@@ -286,7 +287,8 @@ def symmetry_transforms(
     """
     disc = [{"R": np.eye(3), "t": np.zeros((3, 1))}]
     for m in info.symmetries_discrete:
-        disc.append({"R": m[:3, :3].astype(np.float64), "t": m[:3, 3].reshape(3, 1).astype(np.float64)})
+        disc.append({"R": m[:3, :3].astype(np.float64),
+                     "t": m[:3, 3].reshape(3, 1).astype(np.float64)})
     cont = []
     for sym in info.symmetries_continuous:
         n = int(math.ceil(math.pi / max_sym_disc_step))
@@ -348,7 +350,8 @@ def _per_instance(path: str | os.PathLike, parse) -> dict[int, list]:
     for im_id, entries in _keyed(path, "im_id"):
         if not isinstance(entries, list):
             raise ValueError(f"{path}: image {im_id} must hold a list of instances")
-        out[im_id] = [parse(e, f"image {im_id} gt {gt_id}", path) for gt_id, e in enumerate(entries)]
+        out[im_id] = [parse(e, f"image {im_id} gt {gt_id}", path)
+                      for gt_id, e in enumerate(entries)]
     return out
 
 
@@ -485,7 +488,8 @@ def image_path(scene: str, im_id: int, modality: str = "rgb") -> str:
         p = os.path.join(folder, f"{im_id:06d}{ext}")
         if os.path.isfile(p):
             return p
-    raise FileNotFoundError(f"expected image not found: {os.path.join(folder, f'{im_id:06d}')}.png|jpg|tif")
+    raise FileNotFoundError("expected image not found: "
+                            f"{os.path.join(folder, f'{im_id:06d}')}.png|jpg|tif")
 
 
 def list_scenes(root: str | os.PathLike, split: str) -> list[int]:

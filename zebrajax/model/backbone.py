@@ -10,8 +10,9 @@ keep their initialisation.
 The ResNet-34 encoder:
 
 The official code builds a torchvision ``resnet34``, loads ``resnet34-333f7ec4.pth`` into it and
-keeps its first six children: ``conv1``, ``bn1``, ReLU, max-pool, ``layer1`` and ``layer2``.  :func:`load_backbone` does the same to a freshly initialised
-zebrajax network: the torchvision tensors
+keeps its first six children: ``conv1``, ``bn1``, ReLU, max-pool, ``layer1`` and ``layer2``.
+:func:`load_backbone` does the same to a freshly initialised zebrajax network: the torchvision
+tensors
 
     conv1.weight, bn1.*, layer1.{0..2}.*, layer2.{0..3}.*   (BN running stats included)
 

@@ -170,9 +170,10 @@ def _lax_conv(x, k, spec: _Spec):
 
 def _kernel_grad_impl(spec: _Spec, cin: int, cout: int, batch: int) -> str:
     """"taps" (k*k matrix products over batch x height x width) or "xla" (autodiff's
-    convolution); 1x1 kernels: always one matrix product.  Measured on a 2-core Xeon (benchmarks/bench_vs_torch.py --layers): XLA's
-    kernel-gradient convolution is fine for narrow layers and small maps, 2-3.5x slower than the
-    matrix products for Cin x Cout >= 128 x 128 on maps of >= 2048 pixels per batch."""
+    convolution); 1x1 kernels: always one matrix product.  Measured on a 2-core Xeon
+    (benchmarks/bench_vs_torch.py --layers): XLA's kernel-gradient convolution is fine for narrow
+    layers and small maps, 2-3.5x slower than the matrix products for Cin x Cout >= 128 x 128 on
+    maps of >= 2048 pixels per batch."""
     if spec.kernel_grad != "auto":
         return spec.kernel_grad
     if _is_1x1(spec):

@@ -362,11 +362,11 @@ def encoder(x, fam: Family, train: bool, *, tail: str, conv_impl: str, dtype,
       ``features[0:4]`` for B4); x_128 = after stage 1, x_64 = after stage 2;
     - tail: stages 4-7 of the table at stride 1 (``final_{i}_{b}``), or only the first
       ``tail_stages`` of them (the later ones, the widest, cost most of a CPU step), then a 1x1
-      conv-BN-act to the same width (``final_{n}``).  ``tail = "new"`` is the official ``efficientnet_upsampled``:
-      new weights, no dilation, BatchNorm eps 1e-3 / momentum 0.01, stochastic depth 0.2 x i / n
-      over the tail's own blocks.  ``tail = "imagenet"``: the same shapes, dilated by the strides
-      removed (so ImageNet weights of those stages fit and keep their receptive field), with the
-      family's BatchNorm.
+      conv-BN-act to the same width (``final_{n}``).  ``tail = "new"`` is the official
+      ``efficientnet_upsampled``: new weights, no dilation, BatchNorm eps 1e-3 / momentum 0.01,
+      stochastic depth 0.2 x i / n over the tail's own blocks.  ``tail = "imagenet"``: the same
+      shapes, dilated by the strides removed (so ImageNet weights of those stages fit and keep
+      their receptive field), with the family's BatchNorm.
     """
     stages = fam.scaled_stages()  # (tail and tail_stages are checked by NetConfig)
     trunk = stages[:TRUNK_STAGES]

@@ -3,16 +3,18 @@
 Every Flax variable of :class:`zebrajax.model.network.ZebraPoseNet` corresponds to one tensor of the
 official state dict (``../shared/reference/official_state_dict.tsv``):
 
-- conv kernels: Flax (kh, kw, in, out) <-> PyTorch (out, in, kh, kw), i.e. ``transpose(3, 2, 0, 1)``;
+- conv kernels: Flax (kh, kw, in, out) <-> PyTorch (out, in, kh, kw), i.e.
+  ``transpose(3, 2, 0, 1)``;
 - transposed-conv kernels: Flax (kh, kw, out, in) with ``transpose_kernel=True`` <-> PyTorch
   ``ConvTranspose2d`` (in, out, kh, kw): the same permutation;
 - BatchNorm: scale/bias <-> weight/bias, batch_stats mean/var <-> running_mean/running_var.
 
 The official EfficientNet-B4 network (BOP'22, ``official_state_dict_effnet_b4.tsv``) maps the same
 way: ``features_0`` / ``features_{s}_{b}`` <-> ``net.efficientnet.efficientnet.{s}.{b}.block.{i}``
-(torchvision's ``features``), ``final_{i}_{b}`` / ``final_{n}`` <-> ``net.efficientnet.final_layer``;
-the decoder and head keep the ResNet network's names.  :func:`imagenet_effnet_name` gives the
-torchvision / lukemelas key of the ImageNet weights of the same modules.
+(torchvision's ``features``), ``final_{i}_{b}`` / ``final_{n}`` <->
+``net.efficientnet.final_layer``; the decoder and head keep the ResNet network's names.
+:func:`imagenet_effnet_name` gives the torchvision / lukemelas key of the ImageNet weights of the
+same modules.
 
 The official dict also holds aliases (``net.resnet.resnet_layer_{1,2,3}.*`` share the modules of
 ``net.resnet.resnet.{0,1,4,5}.*``) and ``num_batches_tracked`` counters; :func:`from_official`
@@ -124,8 +126,8 @@ def imagenet_effnet_name(path: tuple[str, ...], layout: str, stage_layers=()) ->
 
     ``layout = "torchvision"`` (``features.{s}.{b}.block...``, ``features.{n+1}`` the head,
     ``classifier.1`` the dense layer) or ``"lukemelas"`` (``_conv_stem``, ``_bn0``,
-    ``_blocks.{k}._depthwise_conv``, ..., ``_conv_head``, ``_bn1``, ``_fc``; ``k`` counts blocks over
-    the stages, so ``stage_layers`` (blocks per stage) is needed).  The encoder's tail
+    ``_blocks.{k}._depthwise_conv``, ..., ``_conv_head``, ``_bn1``, ``_fc``; ``k`` counts blocks
+    over the stages, so ``stage_layers`` (blocks per stage) is needed).  The encoder's tail
     ``final_{i}_{b}`` is stage ``4 + i`` of the table."""
     module, leaf = path[:-1], path[-1]
     top = module[0]

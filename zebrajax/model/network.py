@@ -9,8 +9,9 @@ Input (B, S, S, 3) float32 (normalised RGB; S = 256 in the paper) -> logits at (
 (B, S/2, S/2, n_digits, radix) for radix > 2 (digit-major channels, as the official
 ``conv_1x1_4_code``).  Digit / bit 0 is the MSB, the coarsest split.
 
-The layer structure follows the official ``BinaryCodeNet_Deeplab`` exactly: torchvision ResNet-34 stem, layer1, layer2; two new dilated stages (``layer4``: 6 blocks,
-dilation 2; ``layer5``: 3 blocks, dilation 4; output stride 8); ASPP with four conv branches
+The layer structure follows the official ``BinaryCodeNet_Deeplab`` exactly: torchvision ResNet-34
+stem, layer1, layer2; two new dilated stages (``layer4``: 6 blocks, dilation 2; ``layer5``: 3
+blocks, dilation 4; output stride 8); ASPP with four conv branches
 (1x1, 3x3 at dilations 6, 12, 18) and an image-pooling branch, fused by a 1x1 conv; decoder
 ``upsample_1`` (ConvTranspose 3x3/2 + 2 convs) -> concat x_64 -> ``upsample_2`` -> concat x_128
 -> 1x1 head.  Module names mirror the official state-dict keys (see ``zebrajax.model.interop``), so
@@ -297,10 +298,13 @@ class ZebraPoseNet(nn.Module):
             x, x_64, x_128 = efficientnet.encoder(
                 x, efficientnet.family(cfg.encoder), train, tail=cfg.tail, conv_impl=impl,
                 dtype=self.dtype, tail_stages=cfg.tail_stages)
-        x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, conv_impl=impl, name="aspp")(x, train)
-        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_1")(x, train)
+        x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, conv_impl=impl,
+                 name="aspp")(x, train)
+        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl,
+                    name="upsample_1")(x, train)
         x = jnp.concatenate([x, x_64], axis=-1)
-        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl, name="upsample_2")(x, train)
+        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl,
+                    name="upsample_2")(x, train)
         x = jnp.concatenate([x, x_128], axis=-1)
         cin = x.shape[-1]
         head = lambda f, name: Conv(  # noqa: E731

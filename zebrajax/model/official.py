@@ -169,6 +169,7 @@ def variables_from_state_dict(state_dict: dict, path: str = "<state dict>",
     net_cfg = net_cfg or infer_net_config(state_dict, path)
     template = template_variables(net_cfg)
     checked = check_state_dict(state_dict, expected_shapes(template), path)
-    zeros = {c: interop.unflatten({p: np.zeros(v.shape, v.dtype) for p, v in interop.flatten(dict(t))})
+    zeros = {c: interop.unflatten({p: np.zeros(v.shape, v.dtype)
+                                   for p, v in interop.flatten(dict(t))})
              for c, t in template.items()}  # from_official wants arrays (for the dtypes)
     return interop.from_official(checked, zeros), net_cfg

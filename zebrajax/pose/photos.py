@@ -9,7 +9,7 @@ Inputs, all checked before any image is posed:
 - cameras: ``--K fx,fy,cx,cy`` (one camera), ``--camera FILE`` (a BOP ``camera.json``: one
   camera; or a ``scene_camera.json``: K per image id), or nothing for BOP-layout images, whose
   scene's own ``scene_camera.json`` is read;
-- detections: a BOP'22 list or a legacy ``"scene/im"`` dict (:mod:`zebrajax.evaluation.detections`).
+- detections: a BOP'22 list or a legacy ``"scene/im"`` dict (:mod:`zebrajax.formats.detections`).
 
 Every detection of an object the run holds (score >= ``min_score``) is posed; detections of other
 objects are skipped with one warning naming them.  Writes ``OUT/poses.csv`` (BOP19: failed
@@ -30,9 +30,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from zebrajax.evaluation import detections as detections_lib
-from zebrajax.evaluation import metrics
 from zebrajax.formats import bop
+from zebrajax.formats import results as results_csv
+from zebrajax.formats import detections as detections_lib
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
@@ -163,6 +163,12 @@ def plan(images: list[str], detections_path: str, objects, min_score: float = 0.
     return ids, per_image, notes
 
 
+def _project(K: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(N, 3) camera points -> (N, 2) pixels."""
+    uv = p @ np.asarray(K, np.float64).T
+    return uv[:, :2] / uv[:, 2:3]
+
+
 def _contour_mask(enc, R, t, K, shape) -> np.ndarray:
     """The posed model's silhouette (its projected faces filled)."""
     h, w = shape
@@ -171,7 +177,7 @@ def _contour_mask(enc, R, t, K, shape) -> np.ndarray:
     front = p[:, 2] > 1e-3
     if not front.any():
         return mask
-    uv = metrics.project(K, p)
+    uv = _project(K, p)
     faces = enc.faces[front[enc.faces].all(1)]
     tri = np.round(uv[faces] * 4).astype(np.int32)  # 2 bits of sub-pixel precision
     ok = (np.abs(tri) < 2**28).all((1, 2))
@@ -206,7 +212,7 @@ def draw(image: np.ndarray, K: np.ndarray, results: list[dict], encodings: dict)
         axes = np.array([[0, 0, 0], [size, 0, 0], [0, size, 0], [0, 0, size]], np.float64)
         pc = axes @ R.T + t
         if (pc[:, 2] > 1e-3).all():
-            uv = np.round(metrics.project(K, pc)).astype(int)
+            uv = np.round(_project(K, pc)).astype(int)
             for k, c in ((1, (255, 0, 0)), (2, (0, 255, 0)), (3, (0, 0, 255))):
                 cv2.line(out, tuple(uv[0]), tuple(uv[k]), c, 2, cv2.LINE_AA)
         cv2.rectangle(out, (x, y), (x + bw, y + bh), col, 1)
@@ -253,7 +259,7 @@ def run(router, images: list[str], Ks: list[np.ndarray], ids, per_image, out_dir
             if not cv2.imwrite(f, pic[:, :, ::-1]):
                 raise OSError(f"could not write {f}")
     bar.close()
-    metrics.write_bop_csv(os.path.join(out_dir, "poses.csv"), rows)
+    results_csv.write_bop_csv(os.path.join(out_dir, "poses.csv"), rows)
     tmp = os.path.join(out_dir, "poses.json.tmp")
     with open(tmp, "w") as f:
         json.dump(everything, f, indent=1)

@@ -4,11 +4,12 @@
 or argmax per digit for radix > 2), read each pixel's code, look its 3D point up in the
 encoding's prefix table, and map the output pixel back to the full image through the crop
 actually applied: the training label of output cell (u, v) is the code of the full-image pixel
-nearest to ``A^-1 (u, v)`` (``zebrajax.data.crops.warp_labels``, nearest sampling), so the 2D point of the
-cell is that pixel's centre, ``round(A^-1 (u, v))`` (OpenCV pixel centres; the official code's
-``int(u w / 128 + x1)`` is the same idea with truncation).  Using the continuous ``A^-1 (u, v)``
-instead adds a structured +-0.5 px quantisation error: with the exact code map in place of the
-network it gave up to 0.13 deg rotation error, against 0.01-0.02 deg with the pixel centres.
+nearest to ``A^-1 (u, v)`` (``zebrajax.data.crops.warp_labels``, nearest sampling), so the 2D
+point of the cell is that pixel's centre, ``round(A^-1 (u, v))`` (OpenCV pixel centres; the
+official code's ``int(u w / 128 + x1)`` is the same idea with truncation).  Using the continuous
+``A^-1 (u, v)`` instead adds a structured +-0.5 px quantisation error: with the exact code map in
+place of the network it gave up to 0.13 deg rotation error, against 0.01-0.02 deg with the pixel
+centres.
 
 ``solve_pnp`` is a ``jax.pure_callback`` around OpenCV with fixed output shapes, an ``ok`` flag
 and no exception ever raised inside jit.  Solvers (each followed by a refinement on the
@@ -22,13 +23,14 @@ inliers; two runs give the same poses):
   pip package); its poses are not Progressive-X's.
 
 Refinement (``SolverConfig.refine``, opt-in; the official path has none): ``"lm"``,
-Levenberg-Marquardt on the image-space reprojection error, or ``"sqpnp"``, OpenCV's SQPnP, the global minimum of the
-object-space (line-of-sight) error.  A wrong low-order bit moves a pixel's 3D point to a nearby
-group: noise on the 3D points, not on the pixels.  The image-space fit then regresses the pixels
-on noisy points and attenuates the fitted scale f / z by var(X) / (var(X) + sigma^2) (errors in
-the variables), so the object is placed too far; the object-space error has no such bias (the
-expected noise term does not depend on the pose).  On the quick start's network the LM poses lie
-a median 14 mm too far (object at 360 mm), the SQPnP ones 2 mm (benchmarks/RESULTS.md).
+Levenberg-Marquardt on the image-space reprojection error, or ``"sqpnp"``, OpenCV's SQPnP, the
+global minimum of the object-space (line-of-sight) error.  A wrong low-order bit moves a pixel's
+3D point to a nearby group: noise on the 3D points, not on the pixels.  The image-space fit then
+regresses the pixels on noisy points and attenuates the fitted scale f / z by
+var(X) / (var(X) + sigma^2) (errors in the variables), so the object is placed too far; the
+object-space error has no such bias (the expected noise term does not depend on the pose).  On
+the quick start's network the LM poses lie a median 14 mm too far (object at 360 mm), the SQPnP
+ones 2 mm (benchmarks/RESULTS.md).
 
 Thresholds (``SolverConfig.threshold_units``): in full-image pixels (the paper's 2 px, for
 128 x 128 outputs of LM-O-sized boxes, about 1-2 image px per output cell), or in output cells,

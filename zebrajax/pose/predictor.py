@@ -202,8 +202,8 @@ class Predictor:
         map) -> (mask logits (B, s, s), code logits); :func:`load` builds it from a checkpoint
         (the network ignores the affines).  ``--codes-from-labels`` evaluation and tests pass
         functions that crop ground-truth code maps with the affines instead.
-      encoding: the object's :class:`zebrajax.surface.encoding.SurfaceEncoding`, or None for a network
-        without one (e.g. converted without ``--codes``): :meth:`raw_outputs` works, while
+      encoding: the object's :class:`zebrajax.surface.encoding.SurfaceEncoding`, or None for a
+        network without one (e.g. converted without ``--codes``): :meth:`raw_outputs` works, while
         :meth:`predict` and :attr:`encoding` raise a ValueError saying what is missing.
       config: the training config (a ConfigDict or its saved dict), laid over
         :func:`zebrajax.config.base` (:func:`zebrajax.config.restore`; None: the defaults):
@@ -336,7 +336,8 @@ class Predictor:
             raise ValueError(f"ignore_bits must be in [0, {self.bits}), got {ignore_bits}")
         if self.radix != 2 and ignore_bits % (self.radix.bit_length() - 1):
             raise ValueError(f"ignore_bits must drop whole radix-{self.radix} digits")
-        cfg = solver if isinstance(solver, pnp.SolverConfig) else pnp.from_config(self.config, solver)
+        cfg = (solver if isinstance(solver, pnp.SolverConfig)
+               else pnp.from_config(self.config, solver))
         t0 = time.perf_counter()
         rois, affines = self.crops(image, boxes)
         nb = _bucket(n)
@@ -381,7 +382,8 @@ def check_obj_ids(obj_ids, n: int) -> np.ndarray:
     if ids.shape != (n,):
         raise ValueError(f"obj_ids has {ids.size} values for {n} boxes")
     if ids.size and not (np.issubdtype(ids.dtype, np.integer)
-                         or (np.issubdtype(ids.dtype, np.floating) and np.all(ids == np.round(ids)))):
+                         or (np.issubdtype(ids.dtype, np.floating)
+                             and np.all(ids == np.round(ids)))):
         raise ValueError(f"obj_ids must be integers, got {ids.tolist()}")
     return ids.astype(np.int64)
 
@@ -419,7 +421,8 @@ class ObjectRouter:
         all_boxes, all_scores = check_boxes(boxes, scores)
         if obj_ids is None:
             if len(self.objects) != 1:
-                raise ValueError(f"obj_ids is needed: this model poses objects {list(self.objects)}")
+                raise ValueError("obj_ids is needed: this model poses objects "
+                                 f"{list(self.objects)}")
             obj_ids = [self.objects[0]] * len(all_boxes)
         ids = check_obj_ids(obj_ids, len(all_boxes))
         unknown = sorted(set(ids.tolist()) - set(self.objects))

@@ -29,8 +29,8 @@ def visible_masks(depths: list[np.ndarray]) -> list[np.ndarray]:
 def bbox_from_mask(mask: np.ndarray, offset=(0, 0)) -> list[int]:
     """BOP box [x, y, w, h] of a mask with w = x_max - x_min (toolkit ``calc_2d_bbox``).
 
-    ``offset`` (ox, oy) is subtracted, for masks rendered on an enlarged canvas.  An empty mask gives
-    [-1, -1, -1, -1], as in BOP's ``scene_gt_info``.
+    ``offset`` (ox, oy) is subtracted, for masks rendered on an enlarged canvas.  An empty mask
+    gives [-1, -1, -1, -1], as in BOP's ``scene_gt_info``.
     """
     ys, xs = np.nonzero(mask)
     if xs.size == 0:
@@ -39,7 +39,8 @@ def bbox_from_mask(mask: np.ndarray, offset=(0, 0)) -> list[int]:
     return [x0, y0, int(xs.max()) - int(xs.min()), int(ys.max()) - int(ys.min())]
 
 
-def _leaves_image(vertices: np.ndarray, T: np.ndarray, K: np.ndarray, width: int, height: int) -> bool:
+def _leaves_image(vertices: np.ndarray, T: np.ndarray, K: np.ndarray, width: int,
+                  height: int) -> bool:
     """Whether any posed vertex projects outside the image (or lies behind the camera)."""
     p = vertices @ T[:3, :3].T + T[:3, 3]
     if np.any(p[:, 2] <= 0):
@@ -80,7 +81,8 @@ class SceneAnnotator:
 
     def _large_renderer(self) -> Renderer:
         if self._large is None:
-            self._large = Renderer(3 * self.width, 3 * self.height, self._backend, self._pixel_center)
+            self._large = Renderer(3 * self.width, 3 * self.height, self._backend,
+                                   self._pixel_center)
             for key, (v, f) in self._meshes.items():
                 self._large.add_mask_model(key, v, f)
         return self._large
@@ -95,7 +97,8 @@ class SceneAnnotator:
         depth image does."""
         K = np.asarray(K, np.float64)
         poses = [pose_matrix(R, t) for R, t in zip(Rs, ts)]
-        depths = [self.renderer.render_depth(k, T[:3, :3], T[:3, 3], K) for k, T in zip(keys, poses)]
+        depths = [self.renderer.render_depth(k, T[:3, :3], T[:3, 3], K)
+                  for k, T in zip(keys, poses)]
         visib = visible_masks(depths)
         if scene_depth is not None:
             front = np.where(scene_depth > 0, scene_depth, np.inf) + tolerance
@@ -110,12 +113,14 @@ class SceneAnnotator:
                 K_large = K.copy()
                 K_large[0, 2] += self.width
                 K_large[1, 2] += self.height
-                large_mask = self._large_renderer().render_depth(key, T[:3, :3], T[:3, 3], K_large) > 0
+                large_mask = self._large_renderer().render_depth(
+                    key, T[:3, :3], T[:3, 3], K_large) > 0
                 px_all = int(large_mask.sum())
                 offset = (self.width, self.height)
             px_visib = int(mv.sum())
             info = {
-                "bbox_obj": bbox_from_mask(large_mask, offset) if px_visib > 0 else [-1, -1, -1, -1],
+                "bbox_obj": (bbox_from_mask(large_mask, offset) if px_visib > 0
+                             else [-1, -1, -1, -1]),
                 "bbox_visib": bbox_from_mask(mv),
                 "px_count_all": px_all,
                 "px_count_valid": int(mask.sum()),

@@ -44,10 +44,12 @@ def _patch_pyrender(pyrender) -> None:
         if not getattr(egl.EGLPlatform, "_zebrajax_keep_display", False):
 
             def _delete_context(self):
-                from OpenGL.EGL import eglDestroyContext, eglMakeCurrent, EGL_NO_CONTEXT, EGL_NO_SURFACE
+                from OpenGL.EGL import (eglDestroyContext, eglMakeCurrent, EGL_NO_CONTEXT,
+                                        EGL_NO_SURFACE)
 
                 if self._egl_display is not None and self._egl_context is not None:
-                    eglMakeCurrent(self._egl_display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT)
+                    eglMakeCurrent(self._egl_display, EGL_NO_SURFACE, EGL_NO_SURFACE,
+                                   EGL_NO_CONTEXT)
                     eglDestroyContext(self._egl_display, self._egl_context)
                 self._egl_context = None
                 self._egl_display = None  # shared: terminated at process exit, not here

@@ -1,10 +1,11 @@
-"""Prerender the training labels of a BOP split (the job behind ``python -m zebrajax.render_labels``).
+"""Prerender the training labels of a BOP split (the job behind
+``python -m zebrajax.render_labels``).
 
 For every (image, GT instance) of the split whose object has a surface encoding:
 
 - the object's code map, ``{out}/{scene_id:06d}/{im_id:06d}_{gt_id:06d}.png`` (BOP mask naming;
-  format: :func:`zebrajax.formats.codemap.write_code_map`, background distinct from code 0), rendered alone
-  (amodal) from the encoding's upsampled mesh with OpenCV pixel centres;
+  format: :func:`zebrajax.formats.codemap.write_code_map`, background distinct from code 0),
+  rendered alone (amodal) from the encoding's upsampled mesh with OpenCV pixel centres;
 - ``mask/`` and ``mask_visib/`` of every instance of the image, where the dataset lacks them (the
   BOP toolkit's convention; occlusion by the other annotated objects): into the scene folder, or
   with ``masks_dir`` into ``{masks_dir}/{scene_id:06d}/mask(_visib)/`` (evaluation's choice: it
@@ -158,7 +159,8 @@ def _scene_image_size(scene: str, fallback: tuple[int, int] | None) -> tuple[int
                 img = bop.load_image(os.path.join(folder, names[0]))  # names a bad file
                 return img.shape[1], img.shape[0]
     if fallback is None:
-        raise FileNotFoundError(f"{scene}: no rgb/ or gray/ images and no camera.json to size the labels")
+        raise FileNotFoundError(f"{scene}: no rgb/ or gray/ images and no camera.json to size "
+                                "the labels")
     return fallback
 
 
@@ -191,7 +193,8 @@ def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=No
         size = _scene_image_size(scene, fallback)
         for im_id in sorted(gts):
             if im_id not in cams:
-                raise ValueError(f"{os.path.join(scene, 'scene_camera.json')}: no camera for image {im_id}")
+                raise ValueError(f"{os.path.join(scene, 'scene_camera.json')}: no camera for "
+                                 f"image {im_id}")
             insts = gts[im_id]
             code_ids, code_poses = [], []
             for gt_id, g in enumerate(insts):
@@ -212,7 +215,8 @@ def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=No
             need_masks = not all(
                 os.path.exists(bop.mask_path(scene, im_id, gt_id, v))
                 for gt_id in range(len(insts)) for v in (False, True))
-            mask_scene = os.path.join(masks_dir, f"{scene_id:06d}") if need_masks and masks_dir else ""
+            mask_scene = (os.path.join(masks_dir, f"{scene_id:06d}") if need_masks and masks_dir
+                          else "")
             if need_masks:
                 for g in insts:
                     p = bop.model_path(models_dir, g.obj_id)
@@ -267,9 +271,10 @@ def run(dataset_root: str, split: str, codes_dir: str | None = None, out_dir: st
     :func:`plan` (the labels go to their own folder: the default ``out_dir`` gets ``_sym``);
     ``masks_dir``: masks the dataset lacks go there instead of into its scene folders."""
     codes_dir = codes_dir or os.path.join(dataset_root, "zebrajax_codes")
-    out_dir = out_dir or os.path.join(dataset_root, f"{split}_codes" + ("_sym" if symmetry_aware else ""))
-    tasks, encodings = plan(dataset_root, split, codes_dir, out_dir, objects, scenes, symmetry_aware,
-                            masks_dir)
+    out_dir = out_dir or os.path.join(dataset_root,
+                                      f"{split}_codes" + ("_sym" if symmetry_aware else ""))
+    tasks, encodings = plan(dataset_root, split, codes_dir, out_dir, objects, scenes,
+                            symmetry_aware, masks_dir)
     _check_manifest(out_dir, encodings, symmetry_aware)
     todo = [t for t in tasks if not all(os.path.exists(p) for p in _outputs(t))]
     stats = {"images": len(tasks), "skipped": len(tasks) - len(todo), "files": 0}

@@ -100,7 +100,8 @@ class Renderer:
         face_codes = np.asarray(face_codes)
         if face_codes.size and int(face_codes.max()) >= 2**24:
             raise ValueError("face codes must fit in 24 bits to be rendered as RGB")
-        rgba = np.concatenate([codes_to_rgb(face_codes), np.full((len(faces), 1), 255, np.uint8)], 1)
+        rgba = np.concatenate([codes_to_rgb(face_codes),
+                               np.full((len(faces), 1), 255, np.uint8)], 1)
         tm = trimesh.Trimesh(vertices, faces, process=False)
         tm.visual = trimesh.visual.ColorVisuals(tm, face_colors=rgba)
         self._add(key, self._pr.Mesh.from_trimesh(tm, smooth=False), vertices)

@@ -33,7 +33,8 @@ TABLE_HALF_SIZE = 1500.0  # mm: the table plane is 3 m x 3 m around the point lo
 def random_rotation(rng) -> np.ndarray:
     """Uniform on SO(3) (Shoemake's quaternion method)."""
     u1, u2, u3 = rng.random(3)
-    q = np.array([np.sqrt(1 - u1) * np.sin(2 * np.pi * u2), np.sqrt(1 - u1) * np.cos(2 * np.pi * u2),
+    q = np.array([np.sqrt(1 - u1) * np.sin(2 * np.pi * u2),
+                  np.sqrt(1 - u1) * np.cos(2 * np.pi * u2),
                   np.sqrt(u1) * np.sin(2 * np.pi * u3), np.sqrt(u1) * np.cos(2 * np.pi * u3)])
     x, y, z, w = q
     return np.array([

@@ -4,7 +4,8 @@ Writes a complete BOP dataset root: ``OUT/models/`` (a copy of the meshes + mode
 ``OUT/camera.json`` and ``OUT/{split}/{scene_id:06d}/`` with ``rgb/`` (jpg or png),
 ``depth/`` (16-bit png, ``depth_scale`` 0.1 mm), ``mask/``, ``mask_visib/``, ``scene_gt.json``,
 ``scene_camera.json`` and ``scene_gt_info.json`` (computed as the BOP toolkit does, see
-:class:`zebrajax.rendering.annotate.SceneAnnotator`).  It is ready for ``zebrajax.render_labels`` and training.
+:class:`zebrajax.rendering.annotate.SceneAnnotator`).  It is ready for
+``zebrajax.render_labels`` and training.
 
 Each image shows several objects of the folder, close together so that they occlude each other,
 posed as ``views`` says (:mod:`zebrajax.rendering.scenes`: uniform rotations, upright objects
@@ -14,9 +15,10 @@ when a model has neither), over a random background (procedural textures; half o
 replaced by crops of ``--backgrounds DIR`` images, or of scikit-image's sample photos with
 ``--backgrounds skimage``), with mild photometric noise or, with ``camera_effects``, a
 camera's white balance, exposure, blur, noise and JPEG (:mod:`zebrajax.rendering.photo`).
-Models in metres, or unlike their ``models_info.json`` diameter, are errors.  Image ``i`` depends only on (seed, i), so a run is deterministic and resumable: images
-already in a scene's ``scene_gt.json`` are kept, the JSON files are rewritten atomically every
-``--flush`` images.  Objects with few visible pixels stay, marked by their ``visib_fract``.
+Models in metres, or unlike their ``models_info.json`` diameter, are errors.  Image ``i`` depends
+only on (seed, i), so a run is deterministic and resumable: images already in a scene's
+``scene_gt.json`` are kept, the JSON files are rewritten atomically every ``--flush`` images.
+Objects with few visible pixels stay, marked by their ``visib_fract``.
 """
 
 from __future__ import annotations
@@ -156,7 +158,8 @@ class SynthConfig:
 VIEWS = ("sphere", "upper", "table")
 
 
-def _init_worker(models_dir: str, obj_ids: list[int], cfg: SynthConfig, backend: str | None) -> None:
+def _init_worker(models_dir: str, obj_ids: list[int], cfg: SynthConfig,
+                 backend: str | None) -> None:
     _WORKER.clear()
     rgb = Renderer(cfg.width, cfg.height, backend=backend, pixel_center="opencv")
     # Masks in the RGB's own pixel convention, so rgb, depth, masks and code maps align exactly.
@@ -217,7 +220,8 @@ def synthesize_image(args) -> tuple[int, int, list, dict, list]:
     rng = np.random.default_rng([seed, index])
     K = cfg.intrinsics()
     if cfg.views == "table":
-        content = scenes.sample_table_scene(rng, obj_ids, _WORKER["shapes"], cfg, _WORKER["natural"])
+        content = scenes.sample_table_scene(rng, obj_ids, _WORKER["shapes"], cfg,
+                                            _WORKER["natural"])
     else:
         insts = scenes.sample_scene(rng, obj_ids, diameters, cfg)
         lights, ambient = scenes.sample_lights(rng)
@@ -231,7 +235,8 @@ def synthesize_image(args) -> tuple[int, int, list, dict, list]:
                                              content.props, content.materials)
     bg = photo.random_background(rng, cfg.height, cfg.width, _WORKER["natural"])
     img = np.where((depth > 0)[..., None], color, bg)
-    img = photo.camera_effects(rng, img) if cfg.camera_effects else photo.photometric_noise(rng, img)
+    img = (photo.camera_effects(rng, img) if cfg.camera_effects
+           else photo.photometric_noise(rng, img))
     anns = _WORKER["ann"].annotate(keys, [R for _, R, _ in insts], [t for _, _, t in insts], K,
                                    scene_depth=depth if content.props else None)
 
@@ -293,7 +298,8 @@ def synthesize(cfg: SynthConfig, out: str, images: int, split: str = "train_pbr"
     obj_ids = sorted(objects) if objects else sorted(info)
     for o in obj_ids:
         if o not in info:
-            raise ValueError(f"{os.path.join(models_dir, 'models_info.json')}: no entry for obj {o}")
+            raise ValueError(f"{os.path.join(models_dir, 'models_info.json')}: "
+                             f"no entry for obj {o}")
         if not os.path.isfile(bop.model_path(models_dir, o)):
             raise FileNotFoundError(f"expected model not found: {bop.model_path(models_dir, o)}")
     # a model in metres, or not the one models_info.json describes, is an error
@@ -312,7 +318,8 @@ def synthesize(cfg: SynthConfig, out: str, images: int, split: str = "train_pbr"
               "pixel_center": "opencv"}
     os.makedirs(os.path.join(out, split), exist_ok=True)
     rec_path = os.path.join(out, split, "synthesis.json")
-    if os.path.isfile(rec_path):  # resuming: the images written so far must come from these settings
+    # resuming: the images written so far must come from these settings
+    if os.path.isfile(rec_path):
         old = bop.load_json(rec_path)
         same = {k: old.get(k) for k in ("seed", "objects", "config", "natural_backgrounds")}
         new = json.loads(json.dumps({k: record[k] for k in same}))
@@ -335,7 +342,8 @@ def synthesize(cfg: SynthConfig, out: str, images: int, split: str = "train_pbr"
                 files[name] = bop.load_json(p) if os.path.isfile(p) else {}
             scenes[scene_id] = files
         if str(im_id) not in scenes[scene_id]["scene_gt_info"]:
-            tasks.append((index, seed, bop.scene_dir(out, split, scene_id), im_id, obj_ids, diameters))
+            tasks.append((index, seed, bop.scene_dir(out, split, scene_id), im_id, obj_ids,
+                          diameters))
     stats = {"images": images, "skipped": images - len(tasks)}
 
     def flush_all():

@@ -5,7 +5,8 @@ hierarchical 2-means) is the most significant bit, so the id of a vertex is
 ``sum_i m_i * 2**(bits - i)`` with ``m_i`` its class at level ``i`` (ZebraPose §2.4).
 
 A radix-``r`` view (``r = 2**s``) groups ``s`` consecutive bits into one digit, MSB digit first:
-``0b11111110_11111111`` is the radix-256 digit pair ``(254, 255)``.  Every radix shares one id space.
+``0b11111110_11111111`` is the radix-256 digit pair ``(254, 255)``.  Every radix shares one id
+space.
 
 All functions work on NumPy arrays and on JAX arrays (they only use operators and ``astype``;
 the array namespace is taken from the input), so the same code runs in the data pipeline and

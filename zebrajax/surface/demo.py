@@ -4,8 +4,8 @@ Three textured, asymmetric shapes of LM-O-like size (80-200 mm), each a union of
 with its own base colour, centred on its bounding box as BOP models are.  Like the scanned BOP
 objects they carry a texture: the base colour is modulated per vertex by three smooth waves of
 the position (periods 45-70 mm, see :func:`_texture`), so the appearance varies across each face
-instead of flat-coloured planes that only their silhouettes can place.  They feed the quick start and
-the tests; :func:`write_models` writes them as a BOP ``models/`` folder.
+instead of flat-coloured planes that only their silhouettes can place.  They feed the quick start
+and the tests; :func:`write_models` writes them as a BOP ``models/`` folder.
 """
 
 from __future__ import annotations

@@ -53,7 +53,8 @@ def _segment_sum(values: np.ndarray, gid: np.ndarray, num_groups: int) -> np.nda
     if values.ndim == 1:
         return np.bincount(gid, weights=values, minlength=num_groups)
     return np.stack(
-        [np.bincount(gid, weights=values[:, k], minlength=num_groups) for k in range(values.shape[1])],
+        [np.bincount(gid, weights=values[:, k], minlength=num_groups)
+         for k in range(values.shape[1])],
         axis=1,
     )
 
@@ -386,7 +387,8 @@ def load(path: str | os.PathLike) -> SurfaceEncoding:
         centers.append(data[key])
     n, f = data["vertices"].shape[0], data["faces"].shape[0]
     if data["vertices"].shape != (n, 3) or data["faces"].shape != (f, 3):
-        raise ValueError(f"{path}: bad vertices/faces shapes {data['vertices'].shape}, {data['faces'].shape}")
+        raise ValueError(f"{path}: bad vertices/faces shapes {data['vertices'].shape}, "
+                         f"{data['faces'].shape}")
     if data["vertex_codes"].shape != (n,) or data["face_codes"].shape != (f,):
         raise ValueError(f"{path}: code arrays do not match {n} vertices and {f} faces")
     return SurfaceEncoding(

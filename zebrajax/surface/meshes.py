@@ -46,7 +46,8 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def validate(mesh: Mesh) -> Mesh:
-    """Check that ``mesh`` is a usable triangle mesh; raise ValueError naming its source otherwise."""
+    """Check that ``mesh`` is a usable triangle mesh; raise ValueError naming its source
+    otherwise."""
     name = mesh.source or "<mesh>"
     v, f = mesh.vertices, mesh.faces
     if v.ndim != 2 or v.shape[1] != 3:
@@ -66,7 +67,8 @@ def validate(mesh: Mesh) -> Mesh:
         )
     areas = face_areas(v, f)
     if not np.any(areas > 0):
-        raise ValueError(f"{name}: degenerate mesh, every one of its {f.shape[0]} faces has zero area")
+        raise ValueError(f"{name}: degenerate mesh, every one of its {f.shape[0]} faces has "
+                         "zero area")
     extent = v.max(0) - v.min(0)
     if np.count_nonzero(extent > 0) < 2:
         raise ValueError(f"{name}: degenerate mesh, its vertices span {extent.tolist()} mm")
@@ -196,7 +198,8 @@ def subdivide_midpoint(mesh: Mesh) -> Mesh:
     )
     colors = None
     if mesh.vertex_colors is not None:
-        cm = (mesh.vertex_colors[uniq[:, 0]].astype(np.uint16) + mesh.vertex_colors[uniq[:, 1]]) // 2
+        cm = (mesh.vertex_colors[uniq[:, 0]].astype(np.uint16)
+              + mesh.vertex_colors[uniq[:, 1]]) // 2
         colors = np.concatenate([mesh.vertex_colors, cm.astype(np.uint8)])
     return Mesh(np.concatenate([v, mids]), new_faces, colors, mesh.source)
 
