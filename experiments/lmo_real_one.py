@@ -15,7 +15,9 @@ The whole CPU budget of ``lmo_real.py`` (90 min at the reference VM speed) on on
 distractors, occluders, lights, materials and camera effects of ``lmo_real.py``, and the table,
 walls and distractors textured half of the time with scikit-image's sample photos (none shows an
 LM-O object).  Only the driller is labelled and trained.  Network and loss as ``lmo_real.py``
-(EfficientNet-Lite0 from ImageNet, stages 1-5, 80x80 crops, 8-bit codes, BCE mask loss).
+(EfficientNet-Lite0 from ImageNet, stages 1-5, 8-bit codes, BCE mask loss), but 64x64 crops:
+ground-truth codes through 64-pixel crops pose 98.9 % of the driller's synthetic instances and
+all 10 real targets (the resolution ceiling), and a step costs 0.38 s against 0.50 s at 80 px.
 See ``benchmarks/RESULTS.md`` ("One object in real photos") for the learning curve, the
 resolution ceiling and what each choice was worth.
 """
@@ -32,13 +34,14 @@ def get_config(arg=None):
     c = config.load_module(os.path.join(_here, "lmo_real.py")).get_config()
     c.name = "lmo_real_one"
     c.dataset_root = "runs/lmo_real_one_data"
+    c.input_size = 64  # at the resolution ceiling; 1.31x cheaper steps than 80 px
     c.objects = (8,)  # the driller; the scenes hold all 8 objects (synthetic.models)
     c.synthetic.min_objects = 8
     c.synthetic.max_objects = 8
     c.synthetic.images = 3000
     c.synthetic.test_images = 100
     c.synthetic.backgrounds = "skimage"
-    c.num_steps = 16_000
+    c.num_steps = 12_000  # finishes within one 3-hour session on this VM (issue 35)
     c.optim.warmup_steps = 200
     c.checkpoint_every = 1000
     c.keep_checkpoints = 100  # every 1,000 steps: the learning curve

@@ -117,7 +117,8 @@ def test_bad_input_is_named_before_any_work(monkeypatch, scene, capsys, tmp_path
     if case == "no_camera":
         (root / "scene_camera.json").unlink()
     elif case == "camera_lacks_image":
-        (root / "scene_camera.json").write_text(json.dumps({"5": {"cam_K": K.reshape(-1).tolist()}}))
+        only5 = {"5": {"cam_K": K.reshape(-1).tolist()}}
+        (root / "scene_camera.json").write_text(json.dumps(only5))
     elif case == "unreadable":
         (root / "rgb" / "000007.png").write_bytes(b"not an image")
     elif case == "detections_elsewhere":

@@ -220,6 +220,31 @@ def test_a_killed_build_resumes_to_the_same_store(dataset, tmp_path, monkeypatch
     assert records.build(ix2, REACH, 10, progress=False) == folder
 
 
+def test_a_build_stopped_by_a_full_disk_resumes_to_the_same_store(dataset, tmp_path,
+                                                                   monkeypatch):
+    """Issue 38: the disk fills up at the second flush; the error names the store and the bytes
+    the rest needs; once space is freed the same call finishes the same store."""
+    from zebrajax import storage
+    from tests.test_writers import _FailAfter
+
+    ix = data.index_split(dataset, "train_pbr", 1, 0.0)
+    ix2 = data.index_split(dataset, "train_pbr", 1, 0.0, codes_dir=str(tmp_path / "codes"))
+    os.symlink(ix.codes_dir, ix2.codes_dir)
+    ref = records.build(ix, REACH, 10, progress=False)
+    monkeypatch.setattr(records, "_FLUSH_EVERY", 2)
+    fail = _FailAfter(2)  # the new store's meta.json, the flush at 2; the flush at 4 fails
+    monkeypatch.setattr(storage, "_write_file", fail)
+    with pytest.raises(storage.DiskFull) as e:
+        records.build(ix2, REACH, 10, progress=False)
+    folder = records.store_dir(ix2, records.fingerprint(ix2, REACH, 10))
+    assert folder in str(e.value) and f"records of {len(ix2) - 2} more instances" in str(e.value)
+    assert e.value.needed and e.value.needed > 0
+    assert json.load(open(os.path.join(folder, "meta.json")))["done"] == 2
+    monkeypatch.setattr(storage, "_write_file", fail.real)
+    assert records.build(ix2, REACH, 10, progress=False) == folder
+    assert _files(folder) == _files(ref)
+
+
 def test_new_labels_or_crop_settings_give_a_new_store(dataset, tmp_path):
     import shutil
     root = tmp_path / "ds"

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from zebrajax import config
+from zebrajax import storage
 from zebrajax import predict
 from zebrajax import train
 from zebrajax.evaluation import scoring, validation
@@ -119,6 +120,19 @@ def test_sigkill_and_resume_equals_uninterrupted(tmp_path, layout):
     assert ref.returncode == 0, err.decode()[-3000:]
     # Killed with SIGKILL once a checkpoint exists, then resumed with the same command.
     victim = _run(tmp_path / "killed", data_root, steps, env, extra)
+    if layout == "one":  # the same command in a second terminal: refused at once, by name
+        lock = tmp_path / "killed" / storage.LOCK_FILE
+        deadline = time.time() + 120
+        while time.time() < deadline and not (lock.is_file() and lock.read_text()):
+            time.sleep(0.02)
+        t0 = time.perf_counter()
+        second = _run(tmp_path / "killed", data_root, steps, env, extra)
+        _, err2 = second.communicate(timeout=120)
+        err2 = err2.decode().strip()
+        assert second.returncode == 1 and time.perf_counter() - t0 < 60, err2[-2000:]
+        line = err2.splitlines()[-1]
+        assert line.startswith("error: ") and f"pid {victim.pid}" in line, err2[-2000:]
+        assert str(tmp_path / "killed") in line and "Traceback" not in err2
     ckpts = tmp_path / "killed" / sub / "checkpoints"
     deadline = time.time() + 300
     while time.time() < deadline:
@@ -135,6 +149,8 @@ def test_sigkill_and_resume_equals_uninterrupted(tmp_path, layout):
     resumed = _run(tmp_path / "killed", data_root, steps, env, extra)
     out, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err.decode()[-3000:]
+    assert f"taking over the lock of {tmp_path / 'killed'} left by pid {victim.pid}" in \
+        err.decode()
     cfg = _cfg(data_root, [f"num_steps={steps}"] + list(extra))
     a, da, _ = _final_state(cfg, str(tmp_path / "ref" / sub))
     b, db, _ = _final_state(cfg, str(tmp_path / "killed" / sub))

@@ -21,6 +21,8 @@ import sys
 
 import ml_collections
 
+from zebrajax import storage
+
 
 OBJECTS_PER_NETWORK = ("one", "all")  # the values of objects_per_network
 ADD_S_OBJECTS = ("paper", "models_info")  # the values of add_s_objects
@@ -139,12 +141,16 @@ def base() -> ml_collections.ConfigDict:
     # How many of stages 4-7 the EfficientNet tail keeps (4 = the official); the later stages,
     # the widest (1,152 expanded channels in Lite0), cost most of a CPU step.
     c.net.tail_stages = 4
+    # Compute dtype: "float32", or "bfloat16" (mixed precision, as Flax's ImageNet example:
+    # convolutions, matrix products and activations in bfloat16; parameters, BatchNorm
+    # statistics, the loss, the EMA histogram and Adam in float32; checkpoints float32).
+    # With bfloat16, conv_impl "auto" picks XLA's convolutions (cpu_conv is float32's).
+    c.net.dtype = "float32"
     # ImageNet weights for the encoder's first stages (ResNet-34: stem/layer1/layer2;
     # EfficientNet: stem + stages 1-3, + 4-7 with net.tail="imagenet"): "" = random init,
     # "torchvision" = the official file (downloaded once, hash-checked; the paper configs),
     # "package" = Lite0's file from the zebrajax[lite0] extra, or a path to a file.
     c.backbone_weights = ""
-    c.dtype = "float32"  # compute dtype of the network ("bfloat16" on GPUs/TPUs)
     # ---- loss
     c.loss = ml_collections.ConfigDict()
     c.loss.hist_weighting = True  # hierarchical (histogram-weighted) BCE; False = plain BCE
@@ -302,6 +308,9 @@ def restore(saved) -> ml_collections.ConfigDict:
     """
     if isinstance(saved, ml_collections.ConfigDict):
         saved = saved.to_dict()
+    saved = dict(saved)
+    if "dtype" in saved:  # written before net.dtype (zebrajax <= 2026-12-22): the same field
+        saved["net"] = {"dtype": saved.pop("dtype"), **dict(saved.get("net", {}))}
     c = base()
     _overlay(c, dict(saved), "")
     c.lock()
@@ -382,7 +391,10 @@ def batch_size(cfg) -> int:
 
 # What the command-line tools report as one "error: ..." line (exit status 2) instead of a
 # traceback: a bad value, a missing or existing file, a missing optional package.
-USER_ERRORS = (KeyError, ValueError, FileNotFoundError, FileExistsError, ImportError)
+# errors a command reports as one line (no traceback): bad input, a folder another process
+# writes to, a full disk
+USER_ERRORS = (KeyError, ValueError, FileNotFoundError, FileExistsError, ImportError,
+               storage.FolderLocked, storage.DiskFull)
 
 
 def checkpoint_arg(value: str) -> str | int:
@@ -395,8 +407,13 @@ def checkpoint_arg(value: str) -> str | int:
 
 
 def cli_error(e: BaseException, code: int = 2) -> int:
-    """Print a user error as one ``error: ...`` line on stderr; returns the exit status."""
-    msg = e.args[0] if isinstance(e, KeyError) and e.args else e
-    print(f"error: {msg}", file=sys.stderr)
+    """Print a user error on stderr: one ``error: ...`` line (the bad thing and the fix), and
+    any detail the message carries after a newline indented below it; returns the exit
+    status."""
+    msg = str(e.args[0] if isinstance(e, KeyError) and e.args else e)
+    first, *detail = msg.split("\n")
+    print(f"error: {first}", file=sys.stderr)
+    for line in detail:
+        print(f"  {line}", file=sys.stderr)
     return code
 

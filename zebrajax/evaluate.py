@@ -18,7 +18,8 @@ from zebrajax.pose import pnp
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m zebrajax.evaluate", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m zebrajax.evaluate",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("config")
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
     p.add_argument("--workdir", required=True, help="the training workdir (holds obj_XXXXXX/)")
@@ -37,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config-arg", default=None)
     p.add_argument("--out", default=None, help="output folder (default WORKDIR/eval_SPLIT)")
     p.add_argument("--no-labels", action="store_true",
-                   help="do not render ground-truth code maps of the test split (no per-bit errors)")
+                   help="do not render ground-truth code maps of the test split (no per-bit "
+                        "errors)")
     args = p.parse_intermixed_args(argv)
     try:
         cfg = config_lib.load(args.config, args.overrides, args.config_arg)

@@ -20,6 +20,7 @@ writes ``OUT/poses.csv`` (BOP19), ``OUT/poses.json`` and ``OUT/overlays/<image>.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from zebrajax import config as config_lib
@@ -59,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
         images = photos.find_images(args.images)
         ids = [photos.image_ids(f) for f in images]
         Ks = photos.cameras_for(images, ids, args.camera, args.K)
+        if not os.path.isfile(args.detections):  # before the network is read
+            raise FileNotFoundError(f"detections file not found: {args.detections}")
         router = (load(args.run, step=args.checkpoint) if isinstance(args.checkpoint, int)
                   else load(args.run, which=args.checkpoint))
         if isinstance(router, Predictor):

@@ -42,6 +42,7 @@ import sys
 
 import numpy as np
 
+from zebrajax import storage
 from zebrajax import config as config_lib
 from zebrajax.evaluation import report, stats, validation
 from zebrajax.model import checkpoint
@@ -139,10 +140,7 @@ def _check_record(workdir: str, record: dict) -> None:
         record = {**record, "seeds": sorted(set(old.get("seeds") or []) | set(record["seeds"]))}
         if set(new_pts) == set(old_pts) and record["seeds"] == sorted(old.get("seeds") or []):
             return
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(record, f, indent=1)
-    os.replace(tmp, path)
+    storage.write_json(path, record)
 
 
 def _bits_list(cfg, bits_used) -> list[int]:
@@ -171,7 +169,13 @@ def run(path: str, workdir: str, arg: str | None = None, overrides=(), solvers=N
         if s not in pnp.SOLVERS:
             raise ValueError(f"unknown solver {s!r}; choose from {pnp.SOLVERS}")
     bits_used = tuple(bits_used if bits_used is not None else spec["bits_used"])
-    os.makedirs(workdir, exist_ok=True)
+    with storage.folder_lock(workdir, "sweep"):
+        return _run(path, workdir, points, spec, seeds, solvers, bits_used, detections, train,
+                    arg, overrides, progress)
+
+
+def _run(path, workdir, points, spec, seeds, solvers, bits_used, detections, train, arg,
+         overrides, progress) -> dict:
     _check_record(workdir, {"config": os.path.abspath(path), "config_arg": arg,
                             "base_overrides": list(overrides), "seeds": list(seeds),
                             "points": [{"name": p["name"], "overrides": p["overrides"]}

@@ -41,6 +41,7 @@ import os
 import numpy as np
 from tqdm import tqdm
 
+from zebrajax import storage
 from zebrajax.data import pipeline
 from zebrajax.formats import bop
 
@@ -135,12 +136,7 @@ def store_dir(index: pipeline.SampleIndex, digest: str) -> str:
 
 
 def _write_json(path: str, obj: dict) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    storage.write_json(path, obj)
 
 
 def build(index: pipeline.SampleIndex, reach: Reach, code_bits: int, progress: bool = True
@@ -159,15 +155,27 @@ def build(index: pipeline.SampleIndex, reach: Reach, code_bits: int, progress: b
     out = store_dir(index, digest)
     meta_path = os.path.join(out, _META)
     n = len(index)
-    code_dtype = _code_dtype(code_bits)
-    names = ("rgb.u8", "masks.u8", "codes.bin")
-    bytes_per_px = (3, 1, code_dtype.itemsize)
     if os.path.isfile(meta_path):
         with open(meta_path) as f:
             meta = json.load(f)
         if meta.get("fingerprint") != digest or meta.get("n") != n:
             raise ValueError(f"{meta_path}: holds another store (fingerprint or size differ); "
                              f"delete {out}")
+        if meta["done"] == n:
+            return out
+    with storage.folder_lock(out, f"records {index.split} obj {index.obj_id}"):
+        return _build(index, source, reach, out, meta_path, n, code_bits, digest, progress)
+
+
+def _build(index, source, reach, out, meta_path, n, code_bits, digest, progress) -> str:
+    """The body of :func:`build`, under the store's lock."""
+    code_dtype = _code_dtype(code_bits)
+    names = ("rgb.u8", "masks.u8", "codes.bin")
+    bytes_per_px = (3, 1, code_dtype.itemsize)
+    meta = None
+    if os.path.isfile(meta_path):  # read again under the lock: another build may have ended
+        with open(meta_path) as f:
+            meta = json.load(f)
         if meta["done"] == n:
             return out
     else:
@@ -193,6 +201,7 @@ def build(index: pipeline.SampleIndex, reach: Reach, code_bits: int, progress: b
     start = int(meta["done"])
     bar = tqdm(total=n, initial=start, desc=f"records {index.split} obj {index.obj_id}",
                unit="inst", disable=not progress)
+    i = start
     try:
         for i in range(start, n):
             e = source[i]
@@ -220,6 +229,13 @@ def build(index: pipeline.SampleIndex, reach: Reach, code_bits: int, progress: b
                 rows.flush()
                 meta.update(done=i + 1, pixels=pixels)
                 _write_json(meta_path, meta)
+    except OSError as e:
+        if not storage.is_disk_full(e) or isinstance(e, storage.DiskFull):
+            raise
+        per = sum(bytes_per_px) * pixels / max(i, 1)  # bytes per instance so far
+        raise storage.DiskFull(out, int(per * (n - int(meta["done"]))) or None,
+                               f"the records of {n - int(meta['done'])} more instances"
+                               ) from e
     finally:
         for f in files:
             f.close()

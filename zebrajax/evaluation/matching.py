@@ -47,7 +47,8 @@ def greedy_match(scores: Sequence[float], errors: Sequence[Mapping[int, float]],
 
     In decreasing score (a stable sort: equal scores keep their order), each estimate goes to the
     valid, unmatched instance of lowest error strictly below ``threshold`` (on a tie the lowest
-    gt id: the toolkit lists an estimate's errors in gt-id order and keeps the first), or to none."""
+    gt id: the toolkit lists an estimate's errors in gt-id order and keeps the first), or to
+    none."""
     valid = set(valid)
     order = sorted(range(len(scores)), key=lambda k: scores[k], reverse=True)
     matched: dict[int, int] = {}

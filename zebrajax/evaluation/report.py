@@ -32,7 +32,7 @@ import sys
 import numpy as np
 
 from zebrajax import config
-from zebrajax.evaluation import metrics, pictures, scoring
+from zebrajax.evaluation import pictures, scoring
 from zebrajax.formats import detections, results
 from zebrajax.evaluation import targets as targets_lib
 from zebrajax.formats import bop
@@ -60,7 +60,8 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     """
     solver_cfg = pnp.from_config(cfg, solver)  # an unknown name is a ValueError there
     split = cfg.test_split
-    out_dir = out_dir or os.path.join(workdir, f"eval_{split}" + ("_labels" if codes_from_labels else ""))
+    out_dir = out_dir or os.path.join(
+        workdir, f"eval_{split}" + ("_labels" if codes_from_labels else ""))
     os.makedirs(out_dir, exist_ok=True)
     dets, skipped = (detections.load_detections_checked(detections_path) if detections_path
                      else (None, []))
@@ -105,7 +106,8 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
                 nets[wd] = (predictor_lib.load(wd, step=checkpoint) if isinstance(checkpoint, int)
                             else predictor_lib.load(wd, which=checkpoint))
             pred = nets[wd].select(int(obj_id))
-        r = scoring.evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver_cfg, codes_from_labels,
+        r = scoring.evaluate_object(cfg, int(obj_id), out_dir, pred, dets, solver_cfg,
+                                    codes_from_labels,
                             ignore_bits, progress=progress, labels_dir=labels_dir,
                             targets=chosen, masks_dir=masks_dir,
                             codes_dir=codes if codes_from_labels else None)
@@ -135,7 +137,6 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     mean["recall_by_visib"] = {k: [h / n, n] for k, (h, n) in sorted(pooled.items())}
     ious = [v["mask_iou"] for v in per_obj.values() if v["mask_iou"] is not None]
     mean["mask_iou"] = float(np.mean(ious)) if ious else None
-    ds = bop.DATASETS.get(cfg.dataset)
     add_s_objects = cfg.get("add_s_objects", "paper")
     add_s_label = ("models_info (every object with symmetries in models_eval/models_info.json)"
                    if add_s_objects == "models_info" else
@@ -166,8 +167,10 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     with open(os.path.join(out_dir, "results.csv"), "w") as f:
         f.write("obj_id,instances," + ",".join(keys) + ",failed\n")
         for o, v in per_obj.items():
-            f.write(f"{o},{v['instances']}," + ",".join(f"{v[k]:.4f}" for k in keys) + f",{v['failed']}\n")
-        f.write("mean_over_objects," + str(mean["instances"]) + "," + ",".join(f"{mean[k]:.4f}" for k in keys) + ",\n")
+            f.write(f"{o},{v['instances']}," + ",".join(f"{v[k]:.4f}" for k in keys)
+                    + f",{v['failed']}\n")
+        f.write("mean_over_objects," + str(mean["instances"]) + ","
+                + ",".join(f"{mean[k]:.4f}" for k in keys) + ",\n")
         b19 = mean["bop19"]
         f.write(f"pooled_{b19['pooling']},{b19['targets']},,,,{b19['ar_mssd']:.4f},"
                 f"{b19['ar_mspd']:.4f},\n")
@@ -208,9 +211,11 @@ def format_table(result: dict) -> str:
         ck = v.get("checkpoint")
         ck = f"{ck['which']} (step {ck['step']})" if ck else "-"
         lines.append(f"| {o} | {v['instances']} | {100 * v['add_s_recall']:.1f} | "
-                     f"{100 * v['auc_add_s']:.1f} | {100 * v['auc_add_s_or_add']:.1f} | {v['failed']} "
+                     f"{100 * v['auc_add_s']:.1f} | {100 * v['auc_add_s_or_add']:.1f} | "
+                     f"{v['failed']} "
                      f"| {ck} |")
     m = result["mean"]
-    lines.append(f"| mean | {m['instances']} | {100 * m['add_s_recall']:.1f} | {100 * m['auc_add_s']:.1f} | "
+    lines.append(f"| mean | {m['instances']} | {100 * m['add_s_recall']:.1f} | "
+                 f"{100 * m['auc_add_s']:.1f} | "
                  f"{100 * m['auc_add_s_or_add']:.1f} | | |")
     return "\n".join(lines)

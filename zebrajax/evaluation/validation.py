@@ -23,6 +23,7 @@ import jax
 import ml_collections
 import numpy as np
 
+from zebrajax import storage
 from zebrajax.evaluation import scoring
 from zebrajax.model import checkpoint, network
 from zebrajax.pose import predictor as predictor_lib
@@ -41,10 +42,7 @@ def better(summary: dict, best: dict | None) -> bool:
 
 
 def write_json_atomic(path: str, obj) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
+    storage.write_json(path, obj)
 
 
 MEAN_KEYS = ("add_s_recall", "auc_add_s_or_add", "auc_add_s")

@@ -12,6 +12,8 @@ import os
 import cv2
 import numpy as np
 
+from zebrajax import storage
+
 BACKGROUND = -1
 
 
@@ -39,11 +41,7 @@ def write_code_map(path: str, codes: np.ndarray) -> None:
         raise ValueError(f"{path}: codes must be < 2**24 - 1 to be stored")
     value = (codes.astype(np.int64) + 1).astype(np.uint32)
     rgb = codes_to_rgb(value)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.png"
-    if not cv2.imwrite(tmp, rgb[:, :, ::-1]):
-        raise OSError(f"cannot write {tmp}")
-    os.replace(tmp, path)
+    storage.write_image(path, np.ascontiguousarray(rgb[:, :, ::-1]))
 
 
 def read_code_map(path: str) -> np.ndarray:
@@ -58,8 +56,4 @@ def read_code_map(path: str) -> np.ndarray:
 
 def write_mask(path: str, mask: np.ndarray) -> None:
     """Write a BOP mask (0/255 8-bit PNG) atomically."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.png"
-    if not cv2.imwrite(tmp, np.where(mask, 255, 0).astype(np.uint8)):
-        raise OSError(f"cannot write {tmp}")
-    os.replace(tmp, path)
+    storage.write_image(path, np.where(mask, 255, 0).astype(np.uint8))

@@ -3,24 +3,22 @@
 from __future__ import annotations
 
 import csv
-import os
 
 import numpy as np
+
+from zebrajax import storage
 
 
 def write_bop_csv(path: str, rows) -> None:
     """Write BOP results: rows of dicts with scene_id, im_id, obj_id, score, R (3, 3), t (3,) mm,
     time (s for the whole image, -1 = unknown).  Failed estimates must not be passed."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="") as f:
-        f.write("scene_id,im_id,obj_id,score,R,t,time\n")
-        for r in rows:
-            R = " ".join(f"{x:.8f}" for x in np.asarray(r["R"], np.float64).reshape(-1))
-            t = " ".join(f"{x:.6f}" for x in np.asarray(r["t"], np.float64).reshape(-1))
-            f.write(f"{int(r['scene_id'])},{int(r['im_id'])},{int(r['obj_id'])},"
-                    f"{float(r['score']):.6f},{R},{t},{float(r.get('time', -1)):.6f}\n")
-    os.replace(tmp, path)
+    lines = ["scene_id,im_id,obj_id,score,R,t,time\n"]
+    for r in rows:
+        R = " ".join(f"{x:.8f}" for x in np.asarray(r["R"], np.float64).reshape(-1))
+        t = " ".join(f"{x:.6f}" for x in np.asarray(r["t"], np.float64).reshape(-1))
+        lines.append(f"{int(r['scene_id'])},{int(r['im_id'])},{int(r['obj_id'])},"
+                     f"{float(r['score']):.6f},{R},{t},{float(r.get('time', -1)):.6f}\n")
+    storage.write_text(path, "".join(lines))
 
 
 def read_bop_csv(path: str) -> list[dict]:

@@ -30,12 +30,16 @@ unused ``rng`` field); :func:`restore_variables` and :func:`restore_training` re
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import shutil
 import sys
 
 import jax
 import orbax.checkpoint as ocp
+
+from zebrajax import storage
 
 CHECKPOINTS = "checkpoints"
 BEST = "best"  # {workdir}/best: the best checkpoint by validation score (one step kept)
@@ -53,16 +57,52 @@ def manager(workdir: str, keep: int = 3, subdir: str = CHECKPOINTS) -> ocp.Check
 
 
 def save(mngr: ocp.CheckpointManager, step: int, variables: dict, train: dict | None,
-         data_state: dict, config: dict, wait: bool = False) -> None:
+         data_state: dict, config: dict, wait: bool = True) -> None:
     """Write checkpoint ``step``: ``variables`` ({"params", "batch_stats"}), ``train`` (the
-    optimizer-side state, or None for a network without one), the loader state and config."""
+    optimizer-side state, or None for a network without one), the loader state and config.
+    ``wait`` (the default) returns once it is on disk, so that a failed save (a full disk:
+    :class:`zebrajax.storage.DiskFull`) stops the run at this step, not at a later one."""
     items = {"variables": ocp.args.StandardSave(variables),
              "data": ocp.args.JsonSave(data_state), "config": ocp.args.JsonSave(config)}
     if train is not None:
         items["train"] = ocp.args.StandardSave(train)
-    mngr.save(int(step), args=ocp.args.Composite(**items), force=True)
-    if wait:
-        mngr.wait_until_finished()
+    needed = sum(int(getattr(x, "nbytes", 0)) for x in jax.tree.leaves((variables, train)))
+    free = storage.free_bytes(os.fspath(mngr.directory))
+    if free is not None and free < needed * 1.05 + 2**20:  # refused before a byte is written
+        raise storage.DiskFull(os.fspath(mngr.directory), needed, f"checkpoint {step}")
+    with _disk_full(mngr, step, needed):  # the disk filled while this save was writing
+        mngr.save(int(step), args=ocp.args.Composite(**items), force=True)
+        if wait:
+            mngr.wait_until_finished()
+
+
+@contextlib.contextmanager
+def _disk_full(mngr: ocp.CheckpointManager, step: int, needed: int):
+    """A save that fails for lack of space: its unfinished folder is removed (the kept steps
+    are untouched) and :class:`zebrajax.storage.DiskFull` names the folder and the bytes."""
+    try:
+        yield
+    except Exception as e:  # Orbax may wrap the OSError; look down the chain
+        cause, seen = e, set()
+        while cause is not None and id(cause) not in seen and not storage.is_disk_full(cause):
+            seen.add(id(cause))
+            cause = cause.__cause__ or cause.__context__
+        if cause is None or id(cause) in seen:
+            raise
+        remove_unfinished(mngr)
+        raise storage.DiskFull(os.fspath(mngr.directory), needed, f"checkpoint {step}") from e
+
+
+def remove_unfinished(mngr: ocp.CheckpointManager) -> list[str]:
+    """Delete the temporary folders of saves that never finished (Orbax renames a finished
+    save into place, so these hold nothing a restore reads); returns what was removed."""
+    root = os.fspath(mngr.directory)
+    gone = []
+    for name in os.listdir(root) if os.path.isdir(root) else ():
+        if ".orbax-checkpoint-tmp" in name:
+            shutil.rmtree(os.path.join(root, name), ignore_errors=True)
+            gone.append(os.path.join(root, name))
+    return gone
 
 
 def _step_dir(mngr: ocp.CheckpointManager, step: int) -> str:
@@ -214,8 +254,8 @@ def resolve_workdir(path: str) -> str:
         if (os.path.isdir(os.path.join(cand, CHECKPOINTS))
                 or os.path.isdir(os.path.join(cand, BEST))):
             return cand
-    raise FileNotFoundError(f"no zebrajax checkpoint found at {path} (expected a training workdir "
-                            "with checkpoints/, e.g. runs/ycbv/obj_000002)")
+    raise FileNotFoundError(f"{path} holds no zebrajax checkpoint: train it first, or pass the "
+                            "workdir that holds checkpoints/")
 
 
 def object_dir(run_dir: str, obj_id: int) -> str:
@@ -262,9 +302,10 @@ def object_network(run_dir: str, obj_id: int) -> str:
     (one network per object) or ``all_objects/`` when its config lists the object."""
     net = run_networks(run_dir).get(int(obj_id))
     if net is None:
-        raise FileNotFoundError(f"no network for obj {obj_id} in {run_dir}: neither "
-                                f"{object_dir(run_dir, obj_id)} nor a multi-object network "
-                                f"listing it in {os.path.join(run_dir, MULTI_DIR)}")
+        raise FileNotFoundError(f"{run_dir} holds no trained network for obj {obj_id}: train "
+                                "it with the same --workdir, or pass the run that has it\n"
+                                f"(looked for {object_dir(run_dir, obj_id)}/ and a multi-object "
+                                f"{MULTI_DIR}/ listing it)")
     return net
 
 

@@ -65,6 +65,7 @@ def _torch_bias_init(fan_in: int):
 
 
 CONV_IMPLS = ("auto", "cpu", "xla")
+DTYPES = ("float32", "bfloat16")
 ENCODERS = ("resnet34",) + tuple(efficientnet.FAMILIES)
 
 
@@ -189,6 +190,7 @@ class NetConfig:
     encoder: str
     tail: str  # EfficientNet stages 4-7 at stride 1: "new" (the official) or "imagenet"
     tail_stages: int  # how many of EfficientNet stages 4-7 the tail keeps (4: the official)
+    dtype: str  # compute dtype, "float32" or "bfloat16" (parameters stay float32)
     # 0: the paper's single head (``conv_1x1_4``, one object); K > 0: one head per object of a
     # multi-object network (``object_heads``: kernel (K, C, 1 + digits), bias (K, 1 + digits)),
     # each sample using its own object's (``obj_index``).  Set from the config's
@@ -208,6 +210,11 @@ class NetConfig:
             raise ValueError(f"net.tail must be one of {efficientnet.TAILS}, got {self.tail!r}")
         if int(self.heads) != self.heads or self.heads < 0:
             raise ValueError(f"heads must be a non-negative integer, got {self.heads!r}")
+        if self.dtype not in DTYPES:
+            raise ValueError(f"net.dtype must be one of {DTYPES}, got {self.dtype!r}")
+        if self.dtype == "bfloat16" and self.conv_impl == "cpu":
+            raise ValueError("net.conv_impl='cpu' computes in float32 only: use conv_impl=auto "
+                             "or xla with net.dtype=bfloat16")
         if not 1 <= self.tail_stages <= efficientnet.TAIL_STAGES:
             raise ValueError(f"net.tail_stages must be 1-{efficientnet.TAIL_STAGES}, got "
                              f"{self.tail_stages}")
@@ -279,7 +286,11 @@ class ZebraPoseNet(nn.Module):
     logits}; ``obj_index`` (B,) int, each sample's head, is needed only with ``heads > 0``."""
 
     config: NetConfig
-    dtype: jnp.dtype = jnp.float32
+    dtype: jnp.dtype | None = None  # None: the config's net.dtype
+
+    @property
+    def compute_dtype(self):
+        return jnp.dtype(self.config.dtype) if self.dtype is None else jnp.dtype(self.dtype)
 
     @nn.compact
     def __call__(self, x, train: bool = False, obj_index=None):
@@ -287,29 +298,28 @@ class ZebraPoseNet(nn.Module):
         w = cfg.base_width
         if x.ndim != 4 or x.shape[-1] != 3 or x.shape[1] % 8 or x.shape[2] % 8:
             raise ValueError(f"input must be (B, H, W, 3) with H, W multiples of 8, got {x.shape}")
-        x = x.astype(self.dtype)
-        impl = cfg.conv_impl
-        if impl == "auto":
-            impl = "cpu" if jax.default_backend() == "cpu" else "xla"
+        dt = self.compute_dtype
+        x = x.astype(dt)
+        impl = resolve_conv_impl(cfg.conv_impl, dt)
         Conv, _ = conv_classes(impl)
         if cfg.encoder == "resnet34":
             x, x_64, x_128 = self._resnet(x, train, impl)
         else:  # the modules are this network's own (names features_*, final_*)
             x, x_64, x_128 = efficientnet.encoder(
                 x, efficientnet.family(cfg.encoder), train, tail=cfg.tail, conv_impl=impl,
-                dtype=self.dtype, tail_stages=cfg.tail_stages)
-        x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=self.dtype, conv_impl=impl,
+                dtype=dt, tail_stages=cfg.tail_stages)
+        x = ASPP(4 * w, tuple(cfg.aspp_rates), dtype=dt, conv_impl=impl,
                  name="aspp")(x, train)
-        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl,
+        x = UpBlock(cfg.decoder_features, dtype=dt, conv_impl=impl,
                     name="upsample_1")(x, train)
         x = jnp.concatenate([x, x_64], axis=-1)
-        x = UpBlock(cfg.decoder_features, dtype=self.dtype, conv_impl=impl,
+        x = UpBlock(cfg.decoder_features, dtype=dt, conv_impl=impl,
                     name="upsample_2")(x, train)
         x = jnp.concatenate([x, x_128], axis=-1)
         cin = x.shape[-1]
         head = lambda f, name: Conv(  # noqa: E731
             f, (1, 1), kernel_init=torch_default_kernel_init, bias_init=_torch_bias_init(cin),
-            dtype=self.dtype, name=name)
+            dtype=dt, name=name)
         n = cfg.num_digits
         if cfg.heads:
             if obj_index is None or jnp.shape(obj_index) != (x.shape[0],):
@@ -317,7 +327,7 @@ class ZebraPoseNet(nn.Module):
                                  f"shape ({x.shape[0]},), got "
                                  f"{None if obj_index is None else jnp.shape(obj_index)}")
             y = ObjectHeads(cfg.heads, 1 + n * (cfg.radix if cfg.radix > 2 else 1),
-                            dtype=self.dtype, name="object_heads")(
+                            dtype=dt, name="object_heads")(
                 x, jnp.asarray(obj_index, jnp.int32)).astype(jnp.float32)
             codes = y[..., 1:]
             if cfg.radix > 2:
@@ -332,34 +342,43 @@ class ZebraPoseNet(nn.Module):
 
     def _resnet(self, x, train: bool, impl: str):
         """The official ResNet-34 OS8 encoder -> (x at stride 8, x_64, x_128)."""
-        cfg, w = self.config, self.config.base_width
+        cfg, w, dt = self.config, self.config.base_width, self.compute_dtype
         Conv, _ = conv_classes(impl)
         # resnet_layer_1: stem -> x_128 (stride 2)
         x = Conv(w, (7, 7), (2, 2), padding=[(3, 3), (3, 3)], use_bias=False,
-                 kernel_init=torch_default_kernel_init, dtype=self.dtype, name="stem_conv")(x)
-        x_128 = nn.relu(_bn(train, "stem_bn", self.dtype)(x))
+                 kernel_init=torch_default_kernel_init, dtype=dt, name="stem_conv")(x)
+        x_128 = nn.relu(_bn(train, "stem_bn", self.compute_dtype)(x))
         # resnet_layer_2: maxpool 3x3/2 (pad 1) + layer1 -> x_64
         x = nn.max_pool(x_128, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
         for i in range(cfg.blocks[0]):
-            x = BasicBlock(w, dtype=self.dtype, conv_impl=impl, name=f"layer1_{i}")(x, train)
+            x = BasicBlock(w, dtype=dt, conv_impl=impl, name=f"layer1_{i}")(x, train)
         x_64 = x
         # resnet_layer_3: layer2 (stride 2)
         for i in range(cfg.blocks[1]):
-            x = BasicBlock(2 * w, stride=2 if i == 0 else 1, downsample=i == 0, dtype=self.dtype,
+            x = BasicBlock(2 * w, stride=2 if i == 0 else 1, downsample=i == 0, dtype=dt,
                            conv_impl=impl, name=f"layer2_{i}")(x, train)
         # New dilated stages at output stride 8.
         for i in range(cfg.blocks[2]):
-            x = BasicBlock(4 * w, dilation=2, downsample=i == 0, dtype=self.dtype,
+            x = BasicBlock(4 * w, dilation=2, downsample=i == 0, dtype=dt,
                            conv_impl=impl, name=f"layer4_{i}")(x, train)
         for i in range(cfg.blocks[3]):
-            x = BasicBlock(8 * w, dilation=4, downsample=i == 0, dtype=self.dtype,
+            x = BasicBlock(8 * w, dilation=4, downsample=i == 0, dtype=dt,
                            conv_impl=impl, name=f"layer5_{i}")(x, train)
         return x, x_64, x_128
 
 
+def resolve_conv_impl(impl: str, dtype) -> str:
+    """``net.conv_impl`` resolved: "auto" is "cpu" on the CPU backend in float32, else "xla"
+    (bfloat16 always computes with XLA's convolutions)."""
+    if impl != "auto":
+        return impl
+    cpu = jax.default_backend() == "cpu" and jnp.dtype(dtype) == jnp.float32
+    return "cpu" if cpu else "xla"
+
+
 def make_net(cfg) -> ZebraPoseNet:
-    """The network of a config (its ``net`` section and compute ``dtype``)."""
-    return ZebraPoseNet(NetConfig.from_config(cfg), dtype=jnp.dtype(cfg.dtype))
+    """The network of a config (its ``net`` section, ``net.dtype`` the compute dtype)."""
+    return ZebraPoseNet(NetConfig.from_config(cfg), dtype=jnp.dtype(cfg.net.dtype))
 
 
 def init_variables(net: ZebraPoseNet, rng: jax.Array, input_size: int = 256):

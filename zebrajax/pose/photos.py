@@ -20,7 +20,6 @@ contour and axes, its box and object id, and failed boxes in red with their reas
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import sys
@@ -30,6 +29,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from zebrajax import storage
 from zebrajax.formats import bop
 from zebrajax.formats import results as results_csv
 from zebrajax.formats import detections as detections_lib
@@ -43,7 +43,8 @@ def find_images(paths) -> list[str]:
     for p in paths:
         if os.path.isdir(p):
             for root, _, names in os.walk(p):
-                out += [os.path.join(root, n) for n in names if n.lower().endswith(IMAGE_EXTENSIONS)]
+                out += [os.path.join(root, n) for n in names
+                        if n.lower().endswith(IMAGE_EXTENSIONS)]
         elif os.path.isfile(p):
             out.append(p)
         else:
@@ -255,15 +256,10 @@ def run(router, images: list[str], Ks: list[np.ndarray], ids, per_image, out_dir
         if overlays:
             pic = draw(image, K, results, encodings)
             f = os.path.join(out_dir, "overlays", names[path])
-            os.makedirs(os.path.dirname(f), exist_ok=True)
-            if not cv2.imwrite(f, pic[:, :, ::-1]):
-                raise OSError(f"could not write {f}")
+            storage.write_image(f, np.ascontiguousarray(pic[:, :, ::-1]))
     bar.close()
     results_csv.write_bop_csv(os.path.join(out_dir, "poses.csv"), rows)
-    tmp = os.path.join(out_dir, "poses.json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(everything, f, indent=1)
-    os.replace(tmp, os.path.join(out_dir, "poses.json"))
+    storage.write_json(os.path.join(out_dir, "poses.json"), everything)
     return {"images": len(images), "detections": len(everything), "posed": len(rows),
             "failed": dict(sorted(reasons.items(), key=lambda kv: -kv[1]))}
 

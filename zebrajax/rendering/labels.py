@@ -20,7 +20,6 @@ encodings it used in ``{out}/encodings.json``; a later run with different encodi
 from __future__ import annotations
 
 import dataclasses
-import json
 import multiprocessing
 import os
 import sys
@@ -28,6 +27,7 @@ import sys
 import numpy as np
 from tqdm import tqdm
 
+from zebrajax import storage
 from zebrajax.formats import bop, codemap
 from zebrajax.rendering.annotate import SceneAnnotator
 from zebrajax.rendering.renderer import Renderer
@@ -258,10 +258,7 @@ def _check_manifest(out_dir: str, encodings: dict[int, str], symmetry_aware: boo
                     f"{not symmetry_aware}; delete {out_dir} or use another --out")
     previous.update(current)
     os.makedirs(out_dir, exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(previous, f, indent=2)
-    os.replace(tmp, path)
+    storage.write_json(path, previous, indent=2)
 
 
 def run(dataset_root: str, split: str, codes_dir: str | None = None, out_dir: str | None = None,
@@ -275,6 +272,13 @@ def run(dataset_root: str, split: str, codes_dir: str | None = None, out_dir: st
                                       f"{split}_codes" + ("_sym" if symmetry_aware else ""))
     tasks, encodings = plan(dataset_root, split, codes_dir, out_dir, objects, scenes,
                             symmetry_aware, masks_dir)
+    with storage.folder_lock(out_dir, f"render_labels {split}"):  # one writer per folder
+        return _render(tasks, encodings, out_dir, dataset_root, split, workers, backend,
+                       progress, symmetry_aware)
+
+
+def _render(tasks, encodings, out_dir, dataset_root, split, workers, backend, progress,
+            symmetry_aware) -> dict:
     _check_manifest(out_dir, encodings, symmetry_aware)
     todo = [t for t in tasks if not all(os.path.exists(p) for p in _outputs(t))]
     stats = {"images": len(tasks), "skipped": len(tasks) - len(todo), "files": 0}

@@ -27,7 +27,6 @@ import dataclasses
 import json
 import multiprocessing
 import os
-import shutil
 import sys
 
 import cv2
@@ -35,7 +34,7 @@ import numpy as np
 import trimesh
 from tqdm import tqdm
 
-from zebrajax import config
+from zebrajax import config, storage
 from zebrajax.formats import bop, codemap
 from zebrajax.rendering import photo, scenes
 from zebrajax.rendering.annotate import SceneAnnotator
@@ -255,19 +254,11 @@ def synthesize_image(args) -> tuple[int, int, list, dict, list]:
 
 
 def _imwrite(path: str, img: np.ndarray, params=()) -> None:
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    root, ext = os.path.splitext(path)
-    tmp = f"{root}.tmp{ext}"
-    if not cv2.imwrite(tmp, img, list(params)):
-        raise OSError(f"cannot write {tmp}")
-    os.replace(tmp, path)
+    storage.write_image(path, img, params)
 
 
 def _write_json(path: str, obj) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
+    storage.write_json(path, obj)
 
 
 def _copy_models(models_dir: str, out_models: str, obj_ids: list[int]) -> None:
@@ -276,7 +267,8 @@ def _copy_models(models_dir: str, out_models: str, obj_ids: list[int]) -> None:
         src = bop.model_path(models_dir, obj_id)
         dst = bop.model_path(out_models, obj_id)
         if os.path.abspath(src) != os.path.abspath(dst):
-            shutil.copyfile(src, dst)
+            with open(src, "rb") as f:
+                storage.write_bytes(dst, f.read())  # whole or not at all
     info = bop.load_json(os.path.join(models_dir, "models_info.json"))
     _write_json(os.path.join(out_models, "models_info.json"),
                 {str(k): info[str(k)] for k in obj_ids})
@@ -287,7 +279,13 @@ def synthesize(cfg: SynthConfig, out: str, images: int, split: str = "train_pbr"
                progress: bool = True) -> dict:
     """Write ``images`` synthetic images of ``cfg``'s objects (``cfg.models``, or the demo
     objects with ``cfg.demo``) as the BOP split ``split`` under ``out``, with ``cfg.workers``
-    processes; returns counts.  Image i is a pure function of (seed, i)."""
+    processes; returns counts.  Image i is a pure function of (seed, i).  Holds the lock of
+    ``out`` (one writer per dataset folder) while it writes."""
+    with storage.folder_lock(out, f"synthesize {split}"):
+        return _synthesize(cfg, out, images, split, seed, objects, backend, flush, progress)
+
+
+def _synthesize(cfg, out, images, split, seed, objects, backend, flush, progress) -> dict:
     models_dir, workers = cfg.models, cfg.workers
     if cfg.demo:
         models_dir = os.path.join(out, "models")

@@ -15,6 +15,7 @@ import os
 
 import numpy as np
 
+from zebrajax import storage
 from zebrajax.surface import meshes
 
 DEMO_NAMES = {1: "lblock", 2: "mug", 3: "drill"}
@@ -127,10 +128,7 @@ def write_models(out_dir: str | os.PathLike, obj_ids=(1, 2, 3)) -> list[str]:
         m = demo_mesh(obj_id)
         tm = trimesh.Trimesh(m.vertices, m.faces, vertex_colors=m.vertex_colors, process=False)
         path = os.path.join(out_dir, f"obj_{obj_id:06d}.ply")
-        tmp = path + ".tmp"
-        with open(tmp, "wb") as f:
-            f.write(trimesh.exchange.ply.export_ply(tm, encoding="binary"))
-        os.replace(tmp, path)
+        storage.write_bytes(path, trimesh.exchange.ply.export_ply(tm, encoding="binary"))
         paths.append(path)
         lo, hi = m.vertices.min(0), m.vertices.max(0)
         info[str(obj_id)] = {

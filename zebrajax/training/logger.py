@@ -13,6 +13,8 @@ import jax
 import numpy as np
 from tensorboardX import SummaryWriter
 
+from zebrajax import storage
+
 VAL_KEYS = ("add_s_recall", "auc_add_s_or_add", "auc_add_s", "instances", "failed")
 
 
@@ -60,6 +62,8 @@ class MetricsWriter:
             for k, o in enumerate(self.objects):
                 self._per_bit(metrics, step, f"/obj_{o:06d}", lambda a, k=k: a[k])
         self._row(row)
+        with storage.disk_full_guard(os.path.dirname(self.jsonl.name), None, "TensorBoard"):
+            self.tb.flush()  # nothing left pending for a close on a full disk
 
     def _per_bit(self, metrics: dict, step: int, tag: str, pick) -> None:
         for name in ("hist", "bit_error", "weights"):
@@ -82,8 +86,11 @@ class MetricsWriter:
         self._row({"step": step, "validation": {k: summary[k] for k in VAL_KEYS}})
 
     def _row(self, row: dict) -> None:
-        self.jsonl.write(json.dumps(row) + "\n")
-        self.jsonl.flush()
+        line = json.dumps(row) + "\n"
+        with storage.disk_full_guard(os.path.dirname(self.jsonl.name), len(line),
+                                     "a metrics.jsonl row"):
+            self.jsonl.write(line)
+            self.jsonl.flush()
 
     def close(self) -> None:
         self.jsonl.close()

@@ -26,9 +26,9 @@ step and ``V(step, variables, data_state)`` when due (the evaluation side builds
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-import shutil
 import sys
 import time
 from functools import partial
@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from zebrajax import storage
 from zebrajax import config as config_lib
 from zebrajax.data import pipeline, prepare, records
 from zebrajax.data.crops import check_method
@@ -155,8 +156,8 @@ def keep_encoding(cfg, workdir: str, obj_id: int, multi: bool = False) -> None:
                 raise ValueError(f"{src} differs from the encoding this run was trained with "
                                  f"({dst}); use a new --workdir or restore the old encoding")
         return
-    shutil.copyfile(src, dst + ".tmp")
-    os.replace(dst + ".tmp", dst)
+    with open(src, "rb") as f:
+        storage.write_bytes(dst, f.read())
 
 
 def restore_or_init(cfg, mngr, obj_id: int, tx, sharding_, allow_config_change=(),
@@ -224,6 +225,8 @@ def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = T
     repl = sharding.replicated(mesh)
     tx = state_lib.make_optimizer(cfg)
     mngr = checkpoint.manager(workdir, cfg.keep_checkpoints)
+    for gone in checkpoint.remove_unfinished(mngr):  # a save stopped by a kill or a full disk
+        print(f"removed the unfinished checkpoint {gone}", file=sys.stderr)
     latest = mngr.latest_step()
     if latest is not None and latest >= cfg.num_steps:  # finished (or a converted network)
         mngr.close()
@@ -301,16 +304,26 @@ def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = T
             mngr.wait_until_finished()
         raise
     finally:
-        bar.close()
-        writer.close()
-        mngr.wait_until_finished()
-        mngr.close()
-        if validator is not None:
-            validator.close()
+        closes = [bar.close, writer.close, mngr.wait_until_finished, mngr.close]
+        _close_all(closes + ([validator.close] if validator is not None else []))
     last["step"] = cfg.num_steps
     if validator is not None and validator.best is not None:
         last["best"] = validator.best
     return last
+
+
+def _close_all(closes) -> None:
+    """Run every close; while an error propagates (a full disk, Ctrl-C), one that fails too is a
+    warning, so the first error is the one the user sees."""
+    failing = sys.exc_info()[1] is not None
+    for close in closes:
+        try:
+            close()
+        except Exception as e:  # noqa: BLE001
+            if not failing:
+                raise
+            print(f"warning: while stopping: {type(e).__name__}: {str(e)[:120]}",
+                  file=sys.stderr)
 
 
 def check_sections(cfg) -> None:
@@ -334,8 +347,17 @@ def train_all(cfg, workdir: str, make_validator=None, progress: bool = True,
     obj_ids)`` gives each network's validator (or None)."""
     check_sections(cfg)
     sharding.maybe_initialize_distributed(cfg.distributed)
+    # one writer per run folder (process 0 of a multi-host run writes for all of them)
+    lock = (storage.folder_lock(workdir, "train") if jax.process_index() == 0
+            else contextlib.nullcontext())
+    with lock:
+        return _train_all(cfg, workdir, make_validator, progress, allow_config_change)
+
+
+def _train_all(cfg, workdir, make_validator, progress, allow_config_change) -> dict:
     prepare.check_inputs(cfg)  # local inputs first: the first error names the real problem
-    weights.resolve(cfg.backbone_weights, encoder=cfg.net.encoder)  # a download happens now, not after the data work
+    # a download happens now, not after the data work
+    weights.resolve(cfg.backbone_weights, encoder=cfg.net.encoder)
     if jax.process_index() == 0:
         prepare.prepare(cfg, progress)
     results = {}
