@@ -58,10 +58,14 @@ FULL = {"steps": [("paper ResNet-34 256 px", "lmo.py", [], 32),
                   ("BOP'22 EfficientNet-B4 256 px", "bop22_effnet.py", [], 16)],
         "timed": 20, "loader_images": 60, "loader_batches": 20, "workers": (0, 4, 8),
         "predict_repeats": 10, "sanity_steps": 500}
+# The smoke: the same code at tiny widths, with XLA's own convolutions (what a GPU runs; the CPU
+# default, zebrajax.model.cpu_conv, took the tiny B4's four compiles past 5 minutes).
 SMOKE = {"steps": [("paper ResNet-34 (tiny)", "lmo.py",
-                    ["net.base_width=8", "net.blocks=1,1,1,1", "input_size=32"], 2),
+                    ["net.base_width=8", "net.blocks=1,1,1,1", "input_size=32",
+                     "net.conv_impl=xla"], 2),
                    ("BOP'22 EfficientNet-B4 (tiny)", "bop22_effnet.py",
-                    ["net.tail_stages=1", "net.base_width=8", "input_size=32"], 2)],
+                    ["net.tail_stages=1", "net.base_width=8", "input_size=32",
+                     "net.conv_impl=xla"], 2)],
          "timed": 2, "loader_images": 4, "loader_batches": 2, "workers": (0, 1),
          "predict_repeats": 1, "sanity_steps": 10}
 

@@ -5,6 +5,10 @@ import os
 import pickle
 import re
 import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import cv2
 import numpy as np
@@ -365,3 +369,59 @@ def test_real_lmo_test_split(lmo_root):
         centre = crops.apply_affine(e["crop"], e["bbox"][:2])
         np.testing.assert_allclose(centre, [63.5, 63.5], atol=1e-3)
         assert e["image"].std() > 5
+
+
+_ORPHAN_SCRIPT = """
+import sys
+import grain
+import numpy as np
+from zebrajax.data import pipeline
+it = pipeline.make_train_iterator(grain.MapDataset.range(10**9).map(np.sqrt), num_workers=2)
+next(it)
+print("ready", flush=True)
+sys.stdin.read()  # until killed
+"""
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            try:
+                with open(f"/proc/{name}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has exited
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc (Linux) to find the workers")
+def test_loader_workers_exit_when_the_training_process_is_killed():
+    # SIGKILL gives grain no chance to stop its workers; they must notice and exit themselves.
+    proc = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        workers = _children(proc.pid)
+        assert len(workers) >= 2, workers
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.monotonic() + 20
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = [w for w in workers if _alive(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)  # do not leave them spinning after a failure
+    assert not left, f"loader workers {left} outlived the killed training process"

@@ -12,6 +12,7 @@ PKG = pathlib.Path(__file__).resolve().parents[1] / "zebrajax"
 
 # Lower layers never import higher ones; two packages of one layer never import each other.
 LAYERS = {
+    "storage": -1,  # atomic writes, folder locks, full-disk errors: every writer's
     "config": 0, "surface": 0, "formats": 0,
     "rendering": 1,
     "data": 2,

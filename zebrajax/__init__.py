@@ -4,6 +4,10 @@ The package in five minutes.  Imports go one way, down this list (``tests/test_l
 checks it): a module imports only from the layers above it in this list, never from its own
 layer's other packages, and never inside a function.  Nothing is imported by ``import zebrajax``.
 
+Below every layer:
+  storage           every file write: atomic (``write_bytes/json/image``), one writer per
+                    folder (``folder_lock``), a full disk as ``DiskFull`` naming folder and bytes
+
 Layer 0, geometry and formats (NumPy; no jax):
   config            configs as data: ``base()`` holds every default, once; ``load(path,
                     overrides)``, ``restore(saved)``.  Sections go whole into their dataclasses.

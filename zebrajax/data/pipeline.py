@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
+import time
 from typing import Sequence
 
 import grain
@@ -426,6 +428,26 @@ def make_train_dataset(sources: list[BopSource], batch_sizes: list[int],
     return grain.MapDataset.range(TRAIN_LENGTH).map(sampler)
 
 
+def _exit_with_parent(worker_index: int, worker_count: int) -> None:
+    """A loader worker's init: exit once the process that started it is gone.
+
+    grain stops its workers when the iterator closes, but a training process killed by SIGKILL
+    or the OOM killer never closes it, and its workers would go on building batches for nobody
+    (re-parented to init, each spinning on a core).  A daemon thread polls the parent pid once a
+    second; on a change the worker ends with ``os._exit`` (no cleanup: nothing it holds is
+    worth saving, batches are rebuilt on resume).
+    """
+    del worker_index, worker_count
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="zebrajax-exit-with-parent", daemon=True).start()
+
+
 def make_train_iterator(dataset: grain.MapDataset, num_workers: int = 0, prefetch: int = 2,
                         num_threads: int | None = None) -> grain.DatasetIterator:
     """Iterate a training dataset, with ``num_workers`` worker processes (0 = in-process).
@@ -435,7 +457,8 @@ def make_train_iterator(dataset: grain.MapDataset, num_workers: int = 0, prefetc
     the iterator interleaves them back in order, so the batches equal those of 0 workers.
 
     ``get_state()`` is a JSON-serialisable dict; ``set_state(state)`` on a fresh iterator of the
-    same dataset continues with the batch after the last one returned.
+    same dataset continues with the batch after the last one returned.  Workers exit within
+    about a second of the training process's death, however it died (:func:`_exit_with_parent`).
     """
     if num_workers < 0 or prefetch < 1:
         raise ValueError(f"need num_workers >= 0 and prefetch >= 1, got {num_workers}, {prefetch}")
@@ -444,7 +467,8 @@ def make_train_iterator(dataset: grain.MapDataset, num_workers: int = 0, prefetc
                                                    prefetch_buffer_size=max(prefetch, threads)))
     if num_workers > 0:
         ds = ds.mp_prefetch(grain.MultiprocessingOptions(num_workers=num_workers,
-                                                         per_worker_buffer_size=prefetch))
+                                                         per_worker_buffer_size=prefetch),
+                            worker_init_fn=_exit_with_parent)
     return iter(ds)
 
 

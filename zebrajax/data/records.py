@@ -198,7 +198,7 @@ def _build(index, source, reach, out, meta_path, n, code_bits, digest, progress)
         f.seek(pixels * b)
         files.append(f)
     top = 2 ** int(code_bits) - 1
-    start = int(meta["done"])
+    start = saved = int(meta["done"])  # saved: the instances meta.json on disk counts
     bar = tqdm(total=n, initial=start, desc=f"records {index.split} obj {index.obj_id}",
                unit="inst", disable=not progress)
     i = start
@@ -229,13 +229,13 @@ def _build(index, source, reach, out, meta_path, n, code_bits, digest, progress)
                 rows.flush()
                 meta.update(done=i + 1, pixels=pixels)
                 _write_json(meta_path, meta)
+                saved = i + 1
     except OSError as e:
-        if not storage.is_disk_full(e) or isinstance(e, storage.DiskFull):
+        if not storage.is_disk_full(e):  # also meta.json's own DiskFull: say what the store needs
             raise
-        per = sum(bytes_per_px) * pixels / max(i, 1)  # bytes per instance so far
-        raise storage.DiskFull(out, int(per * (n - int(meta["done"]))) or None,
-                               f"the records of {n - int(meta['done'])} more instances"
-                               ) from e
+        per = sum(bytes_per_px) * pixels / max(i - start + 1, 1) if i >= start else 0
+        raise storage.DiskFull(out, int(per * (n - saved)) or None,
+                               f"the records of {n - saved} more instances") from e
     finally:
         for f in files:
             f.close()
