@@ -54,7 +54,7 @@ def write_random_official(path: str, seed: int = 0) -> None:
                    if k.startswith(target)})
     for k in [k for k in sd if k.endswith(".running_mean")]:
         sd[k[: -len("running_mean")] + "num_batches_tracked"] = np.array(0, np.int64)
-    state = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in sd.items()}
+    state = {k: torch.from_numpy(np.array(v, copy=True)) for k, v in sd.items()}
     torch.save({"model_state_dict": state, "optimizer_state_dict": {}, "iteration_step": 0,
                 "best_score": 0.0}, path)
 

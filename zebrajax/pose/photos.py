@@ -200,7 +200,8 @@ def draw(image: np.ndarray, K: np.ndarray, results: list[dict], encodings: dict)
         x, y, bw, bh = (int(round(v)) for v in r["bbox"])
         if not r["ok"]:
             cv2.rectangle(out, (x, y), (x + bw, y + bh), (255, 40, 40), 1)
-            cv2.putText(out, f"obj {r['obj_id']}: {r['reason']}"[:60], (x, max(12, y - 4)), font,
+            why = r["reason"].split(":")[0]  # the kind; the numbers are in poses.json
+            cv2.putText(out, f"obj {r['obj_id']}: {why}"[:60], (x, max(12, y - 4)), font,
                         0.4, (255, 40, 40), 1, cv2.LINE_AA)
             continue
         col = COLORS[r["obj_id"] % len(COLORS)]
@@ -251,7 +252,8 @@ def run(router, images: list[str], Ks: list[np.ndarray], ids, per_image, out_dir
                 rows.append({"scene_id": scene, "im_id": im, "obj_id": obj, "score": score,
                              "R": p.R, "t": p.t, "time": seconds})
             else:
-                reasons[p.reason] = reasons.get(p.reason, 0) + 1
+                kind = p.reason.split(":")[0]  # the numbers stay in poses.json and the overlay
+                reasons[kind] = reasons.get(kind, 0) + 1
         everything += results
         if overlays:
             pic = draw(image, K, results, encodings)

@@ -153,16 +153,18 @@ def box_problem(box: np.ndarray, width: int, height: int) -> str:
 
 
 def pose_problem(R: np.ndarray, t: np.ndarray, K: np.ndarray, box: np.ndarray) -> str:
-    """Why a solved pose is not a pose of the object in its box ("" when it is)."""
+    """Why a solved pose is not a pose of the object in its box ("" when it is): its kind, then
+    after a colon the numbers of this case."""
     if not (np.isfinite(R).all() and np.isfinite(t).all()):
         return "pose is not finite"
     if not t[2] > 0:
-        return f"pose puts the object behind the camera (t_z = {t[2]:.1f} mm)"
+        return f"pose puts the object behind the camera: t_z = {t[2]:.1f} mm"
     u = K[0, 0] * t[0] / t[2] + K[0, 2]
     v = K[1, 1] * t[1] / t[2] + K[1, 2]
     x, y, w, h = box
     if not (x - w <= u <= x + 2 * w and y - h <= v <= y + 2 * h):
-        return f"pose centre projects to ({u:.0f}, {v:.0f}), away from its box {box.tolist()}"
+        return (f"pose centre away from its box: projects to ({u:.0f}, {v:.0f}), box "
+                f"[{x:.0f}, {y:.0f}, {w:.0f}, {h:.0f}]")
     return ""
 
 
