@@ -113,7 +113,7 @@ def test_source_elements(dataset):
     # Inside the visible mask the (amodal) code map has codes (edge pixels may round apart).
     assert (e["code_map"][e["mask_visib"]] >= 0).mean() > 0.97
     assert e["obj_id"] == 1 and e["index"] == len(src) - 1
-    s, i, g = e["scene_id"], e["im_id"], e["gt_id"]
+    s, i = e["scene_id"], e["im_id"]
     sdir = bop.scene_dir(dataset, "train_pbr", s)
     np.testing.assert_array_equal(e["image"], bop.load_image(bop.image_path(sdir, i)))
     np.testing.assert_array_equal(src[-1]["image"], e["image"])

@@ -154,7 +154,6 @@ def _check_against_files(root, out, res):
     counted in scene_gt_info.json, each CSV pose's ADD to every instance of its image by brute
     force, and the recall by the toolkit's rule written out again here: by score, each estimate
     to the unmatched instance of lowest ADD below 0.1 d."""
-    from zebrajax.evaluation import metrics
     from zebrajax.formats import bop
     from zebrajax.surface import meshes
 

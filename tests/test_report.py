@@ -3,7 +3,7 @@ recall by visibility."""
 
 import numpy as np
 
-from zebrajax.evaluation import matching, metrics, scoring
+from zebrajax.evaluation import matching, scoring
 from zebrajax.formats import results
 
 

@@ -1,7 +1,6 @@
 """evaluate --targets: BOP'19 target counts, keyframe lists, detection-file images."""
 
 import json
-import os
 import pathlib
 import types
 

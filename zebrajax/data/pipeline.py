@@ -21,6 +21,7 @@ Pieces, in the order data flows:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import threading
 import time
@@ -428,17 +429,18 @@ def make_train_dataset(sources: list[BopSource], batch_sizes: list[int],
     return grain.MapDataset.range(TRAIN_LENGTH).map(sampler)
 
 
-def _exit_with_parent(worker_index: int, worker_count: int) -> None:
+def _exit_with_parent(worker_index: int, worker_count: int, parent: int) -> None:
     """A loader worker's init: exit once the process that started it is gone.
 
     grain stops its workers when the iterator closes, but a training process killed by SIGKILL
     or the OOM killer never closes it, and its workers would go on building batches for nobody
     (re-parented to init, each spinning on a core).  A daemon thread polls the parent pid once a
     second; on a change the worker ends with ``os._exit`` (no cleanup: nothing it holds is
-    worth saving, batches are rebuilt on resume).
+    worth saving, batches are rebuilt on resume).  ``parent`` is the training process's pid,
+    bound where the iterator is made: a worker that starts after its parent died (a slow start
+    on a loaded machine) sees another parent at once and exits.
     """
     del worker_index, worker_count
-    parent = os.getppid()
 
     def watch():
         while os.getppid() == parent:
@@ -468,7 +470,8 @@ def make_train_iterator(dataset: grain.MapDataset, num_workers: int = 0, prefetc
     if num_workers > 0:
         ds = ds.mp_prefetch(grain.MultiprocessingOptions(num_workers=num_workers,
                                                          per_worker_buffer_size=prefetch),
-                            worker_init_fn=_exit_with_parent)
+                            worker_init_fn=functools.partial(_exit_with_parent,
+                                                             parent=os.getpid()))
     return iter(ds)
 
 
