@@ -170,7 +170,7 @@ def test_save_load_round_trip(tmp_path):
         assert int(z["format_version"]) == encoding.FORMAT_VERSION
         assert z["vertex_codes"].dtype == np.uint32 and z["faces"].dtype == np.int32
         assert z["centers_6"].shape == (64, 3) and z["centers_1"].shape == (2, 3)
-    assert not any(p.name.startswith(".tmp_") for p in tmp_path.iterdir())
+    assert [p.name for p in tmp_path.iterdir()] == ["obj_000001.npz"]  # no temporary left
 
 
 def test_load_errors_name_the_file(tmp_path):

@@ -135,10 +135,6 @@ def store_dir(index: pipeline.SampleIndex, digest: str) -> str:
                         f"obj_{index.obj_id:06d}_{digest[:16]}")
 
 
-def _write_json(path: str, obj: dict) -> None:
-    storage.write_json(path, obj)
-
-
 def build(index: pipeline.SampleIndex, reach: Reach, code_bits: int, progress: bool = True
           ) -> str:
     """Build (or finish, or find) the record store of one index; returns its folder.
@@ -187,7 +183,7 @@ def _build(index, source, reach, out, meta_path, n, code_bits, digest, progress)
         meta = {"version": FORMAT_VERSION, "fingerprint": digest, "n": n, "done": 0,
                 "pixels": 0, "code_dtype": code_dtype.name, "root": index.root,
                 "split": index.split, "obj_id": index.obj_id}
-        _write_json(meta_path, meta)
+        storage.write_json(meta_path, meta)
     rows = np.load(os.path.join(out, "windows.npy"), mmap_mode="r+")
     pixels = int(meta["pixels"])
     files = []
@@ -201,7 +197,6 @@ def _build(index, source, reach, out, meta_path, n, code_bits, digest, progress)
     start = saved = int(meta["done"])  # saved: the instances meta.json on disk counts
     bar = tqdm(total=n, initial=start, desc=f"records {index.split} obj {index.obj_id}",
                unit="inst", disable=not progress)
-    i = start
     try:
         for i in range(start, n):
             e = source[i]
@@ -228,12 +223,12 @@ def _build(index, source, reach, out, meta_path, n, code_bits, digest, progress)
                     os.fsync(f.fileno())
                 rows.flush()
                 meta.update(done=i + 1, pixels=pixels)
-                _write_json(meta_path, meta)
+                storage.write_json(meta_path, meta)
                 saved = i + 1
     except OSError as e:
         if not storage.is_disk_full(e):  # also meta.json's own DiskFull: say what the store needs
             raise
-        per = sum(bytes_per_px) * pixels / max(i - start + 1, 1) if i >= start else 0
+        per = sum(bytes_per_px) * pixels / max(i, 1)  # bytes per instance so far
         raise storage.DiskFull(out, int(per * (n - saved)) or None,
                                f"the records of {n - saved} more instances") from e
     finally:

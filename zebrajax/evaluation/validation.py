@@ -41,10 +41,6 @@ def better(summary: dict, best: dict | None) -> bool:
     return key(summary) > key(best)
 
 
-def write_json_atomic(path: str, obj) -> None:
-    storage.write_json(path, obj)
-
-
 MEAN_KEYS = ("add_s_recall", "auc_add_s_or_add", "auc_add_s")
 
 
@@ -116,7 +112,7 @@ class Validator:
             self.best = {"step": step, "split": self.cfg.val_split,
                          **{k: summary[k] for k in VAL_KEYS}}
             if jax.process_index() == 0:
-                write_json_atomic(self.best_path, self.best)
+                storage.write_json(self.best_path, self.best)
         return summary
 
     def describe(self, step: int, summary: dict) -> str:

@@ -241,9 +241,9 @@ def synthesize_image(args) -> tuple[int, int, list, dict, list]:
 
     ext = ".jpg" if cfg.rgb_format == "jpg" else ".png"
     params = [cv2.IMWRITE_JPEG_QUALITY, cfg.jpg_quality] if ext == ".jpg" else []
-    _imwrite(os.path.join(scene, "rgb", f"{im_id:06d}{ext}"), img[:, :, ::-1], params)
+    storage.write_image(os.path.join(scene, "rgb", f"{im_id:06d}{ext}"), img[:, :, ::-1], params)
     d16 = np.clip(np.round(depth / DEPTH_SCALE), 0, 65535).astype(np.uint16)
-    _imwrite(os.path.join(scene, "depth", f"{im_id:06d}.png"), d16)
+    storage.write_image(os.path.join(scene, "depth", f"{im_id:06d}.png"), d16)
     for gt_id, a in enumerate(anns):
         codemap.write_mask(bop.mask_path(scene, im_id, gt_id, False), a["mask"])
         codemap.write_mask(bop.mask_path(scene, im_id, gt_id, True), a["mask_visib"])
@@ -251,14 +251,6 @@ def synthesize_image(args) -> tuple[int, int, list, dict, list]:
           for o, R, t in insts]
     cam = {"cam_K": K.reshape(-1).tolist(), "depth_scale": DEPTH_SCALE}
     return index, im_id, gt, cam, [a["gt_info"] for a in anns]
-
-
-def _imwrite(path: str, img: np.ndarray, params=()) -> None:
-    storage.write_image(path, img, params)
-
-
-def _write_json(path: str, obj) -> None:
-    storage.write_json(path, obj)
 
 
 def _copy_models(models_dir: str, out_models: str, obj_ids: list[int]) -> None:
@@ -270,7 +262,7 @@ def _copy_models(models_dir: str, out_models: str, obj_ids: list[int]) -> None:
             with open(src, "rb") as f:
                 storage.write_bytes(dst, f.read())  # whole or not at all
     info = bop.load_json(os.path.join(models_dir, "models_info.json"))
-    _write_json(os.path.join(out_models, "models_info.json"),
+    storage.write_json(os.path.join(out_models, "models_info.json"),
                 {str(k): info[str(k)] for k in obj_ids})
 
 
@@ -307,7 +299,7 @@ def _synthesize(cfg, out, images, split, seed, objects, backend, flush, progress
             print(f"synthesize: {message}", file=sys.stderr)
     _copy_models(models_dir, os.path.join(out, "models"), obj_ids)
     K = cfg.intrinsics()
-    _write_json(os.path.join(out, "camera.json"), {
+    storage.write_json(os.path.join(out, "camera.json"), {
         "cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1], "width": cfg.width,
         "height": cfg.height, "depth_scale": DEPTH_SCALE})
     diameters = {o: info[o].diameter for o in obj_ids}
@@ -325,7 +317,7 @@ def _synthesize(cfg, out, images, split, seed, objects, backend, flush, progress
             raise ValueError(f"{rec_path}: this split was synthesized with other settings "
                              f"({old.get('config')}, seed {old.get('seed')}); delete "
                              f"{os.path.join(out, split)} or write to another --out")
-    _write_json(rec_path, record)
+    storage.write_json(rec_path, record)
 
     # Existing scenes: keep what is written (resume).
     scenes: dict[int, dict[str, dict]] = {}
@@ -350,7 +342,7 @@ def _synthesize(cfg, out, images, split, seed, objects, backend, flush, progress
             os.makedirs(sdir, exist_ok=True)
             for name in ("scene_gt", "scene_camera", "scene_gt_info"):  # gt_info last: resume key
                 ordered = dict(sorted(files[name].items(), key=lambda kv: int(kv[0])))
-                _write_json(os.path.join(sdir, f"{name}.json"), ordered)
+                storage.write_json(os.path.join(sdir, f"{name}.json"), ordered)
 
     init = (models_dir, obj_ids, cfg, backend)
     bar = tqdm(total=len(tasks), desc=f"synthesize {split}", unit="img", disable=not progress,

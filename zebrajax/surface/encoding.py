@@ -30,12 +30,13 @@ unlike the official ``--ignore_bit`` table (unweighted mean of leaf points).
 from __future__ import annotations
 
 import dataclasses
+import io
 import os
-import tempfile
 import time
 
 import numpy as np
 
+from zebrajax import storage
 from zebrajax.surface import codes as codes_lib
 from zebrajax.surface import meshes
 
@@ -346,17 +347,9 @@ def save(encoding: SurfaceEncoding, path: str | os.PathLike) -> None:
         arrays[f"centers_{j}"] = np.asarray(c, np.float32)
     if encoding.vertex_colors is not None:
         arrays["vertex_colors"] = np.asarray(encoding.vertex_colors, np.uint8)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".npz", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    storage.write_bytes(path, buffer.getvalue())  # whole or not at all
 
 
 def load(path: str | os.PathLike) -> SurfaceEncoding:
