@@ -272,9 +272,7 @@ def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = T
             if is_log or is_ckpt or is_val:
                 if not bool(all_finite):  # checked before any save: bad states are never saved
                     raise _diverged(label, s_last, done, mngr, workdir)
-            if is_ckpt:
-                save()
-            if is_log:
+            if is_log:  # the row before the checkpoint: a kill after its save loses no row
                 host = jax.device_get(metrics)
                 now = time.perf_counter()
                 rate = (done - s_last) / max(now - t_last, 1e-9)
@@ -290,6 +288,8 @@ def train_network(cfg, workdir: str, obj_ids, validator=None, progress: bool = T
                             f"{label}: the predicted mask of {empty} is empty at step {done} "
                             f"(attempt {attempt}): the code loss has no pixel, and the L1 mask "
                             "loss's gradient vanishes once every logit is far below 0")
+            if is_ckpt:
+                save()
             if is_val:
                 summary = validator(done, state.variables, it.get_state())
                 writer.write_validation(done, summary)
