@@ -53,6 +53,7 @@ def get_config(arg=None):
     presets.table_top(c, os.path.join(os.environ.get("ZEBRAJAX_BOP_ROOT", "bop"), "lmo", "models"))
     c.synthetic.images = 1800
     c.synthetic.test_images = 100  # held-out synthetic scenes, for the synthetic-vs-real diagnostics
+    c.synthetic.backgrounds = "skimage"  # photo textures (issue 35): the [photos] extra
     c.input_size = 80
     c.padding = 1.5  # the official padding and zoom-in (real detections are not GT boxes)
     c.net.encoder = "efficientnet_lite0"

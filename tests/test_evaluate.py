@@ -143,7 +143,8 @@ def test_network_path_end_to_end(tmp_path):
                         str(tmp_path / "eval2"), "--no-labels"])
     assert rc == 0
     got = json.loads((tmp_path / "eval2" / "results.json").read_text())
-    assert got["objects"]["1"]["checkpoint"] == {"which": "last", "step": 2}
+    assert got["objects"]["1"]["checkpoint"] == {"which": "step", "step": 2}
+    assert "| step 2 |" in report.format_table(got)
     with pytest.raises(FileNotFoundError, match=r"no checkpoint of step 3; it keeps steps \[2, 4\]"):
         report.run(cfg, str(tmp_path / "run"), checkpoint=3, progress=False, labels=False,
                    out_dir=str(tmp_path / "eval3"))

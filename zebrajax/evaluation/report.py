@@ -209,7 +209,8 @@ def format_table(result: dict) -> str:
              "|---|---|---|---|---|---|---|"]
     for o, v in result["objects"].items():
         ck = v.get("checkpoint")
-        ck = f"{ck['which']} (step {ck['step']})" if ck else "-"
+        ck = ("-" if not ck else f"step {ck['step']}" if ck["which"] == "step"
+              else f"{ck['which']} (step {ck['step']})")
         lines.append(f"| {o} | {v['instances']} | {100 * v['add_s_recall']:.1f} | "
                      f"{100 * v['auc_add_s']:.1f} | {100 * v['auc_add_s_or_add']:.1f} | "
                      f"{v['failed']} "

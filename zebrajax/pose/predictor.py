@@ -473,7 +473,8 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
     multi-object workdir), whose ``predict`` routes each box by its obj id.  One-object and
     multi-object networks load the same way.
 
-    ``which``: "last" (the newest checkpoint, or ``step``), "best" (the best one by validation
+    ``which``: "last" (the newest checkpoint, or ``step``: then ``checkpoint["which"]`` is
+    "step"), "best" (the best one by validation
     ADD(-S), kept in ``best/`` when training validated) or "auto" (best if there is one, else
     last).  A path inside ``best/`` means "best".
     """
@@ -489,6 +490,7 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
     workdir = checkpoint.resolve_workdir(path)
     if os.path.relpath(path, workdir).split(os.sep)[0] == checkpoint.BEST:
         which = "best"
+    asked_step = step is not None or os.path.basename(path).isdigit()
     if step is None and os.path.basename(path).isdigit():
         step = int(os.path.basename(path))
     if which == "auto":
@@ -504,7 +506,9 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
         step, variables = checkpoint.restore_variables(mngr, template, step)
     finally:
         mngr.close()
-    info = {"which": which, "step": int(step), "workdir": workdir}
+    # A step asked for (a learning curve's point) is not "the last" one: say which it is.
+    info = {"which": "step" if asked_step and which == "last" else which, "step": int(step),
+            "workdir": workdir}
     if network.num_heads(cfg):
         objects = [int(o) for o in cfg.objects]
         if obj_id is not None and int(obj_id) not in objects:
