@@ -14,7 +14,8 @@ The whole CPU budget of ``lmo_real.py`` (90 min at the reference VM speed) on on
 8 LM-O objects (as in the LM-O test images, where the other seven occlude the driller), the
 distractors, occluders, lights, materials and camera effects of ``lmo_real.py``, and the table,
 walls and distractors textured half of the time with scikit-image's sample photos (none shows an
-LM-O object).  Only the driller is labelled and trained.  Network and loss as ``lmo_real.py``
+LM-O object; against procedural textures alone they help the real masks early and are not told
+apart by 4,000 steps).  Only the driller is labelled and trained.  Network and loss as ``lmo_real.py``
 (EfficientNet-Lite0 from ImageNet, stages 1-5, 8-bit codes, BCE mask loss), but 64x64 crops:
 ground-truth codes through 64-pixel crops pose 98.9 % of the driller's synthetic instances and
 all 10 real targets (the resolution ceiling), and a step costs 0.38 s against 0.50 s at 80 px.
