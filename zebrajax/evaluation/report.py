@@ -209,8 +209,12 @@ def format_table(result: dict) -> str:
              "|---|---|---|---|---|---|---|"]
     for o, v in result["objects"].items():
         ck = v.get("checkpoint")
-        ck = ("-" if not ck else f"step {ck['step']}" if ck["which"] == "step"
-              else f"{ck['which']} (step {ck['step']})")
+        if not ck:
+            ck = "-"
+        elif ck["which"] == "step":  # a step asked for: not "last"
+            ck = f"step {ck['step']}"
+        else:
+            ck = f"{ck['which']} (step {ck['step']})"
         lines.append(f"| {o} | {v['instances']} | {100 * v['add_s_recall']:.1f} | "
                      f"{100 * v['auc_add_s']:.1f} | {100 * v['auc_add_s_or_add']:.1f} | "
                      f"{v['failed']} "

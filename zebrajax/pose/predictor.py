@@ -474,9 +474,9 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
     multi-object networks load the same way.
 
     ``which``: "last" (the newest checkpoint, or ``step``: then ``checkpoint["which"]`` is
-    "step"), "best" (the best one by validation
-    ADD(-S), kept in ``best/`` when training validated) or "auto" (best if there is one, else
-    last).  A path inside ``best/`` means "best".
+    "step"), "best" (the best one by validation ADD(-S), kept in ``best/`` when training
+    validated) or "auto" (best if there is one, else last).  A path inside ``best/`` means
+    "best".
     """
     if which not in ("last", "best", "auto"):
         raise ValueError(f"which must be 'last', 'best' or 'auto', got {which!r}")
@@ -490,9 +490,9 @@ def load(workdir_or_checkpoint: str, step: int | None = None, which: str = "last
     workdir = checkpoint.resolve_workdir(path)
     if os.path.relpath(path, workdir).split(os.sep)[0] == checkpoint.BEST:
         which = "best"
-    asked_step = step is not None or os.path.basename(path).isdigit()
     if step is None and os.path.basename(path).isdigit():
         step = int(os.path.basename(path))
+    asked_step = step is not None
     if which == "auto":
         which = "best" if checkpoint.read_config(workdir, checkpoint.BEST) is not None else "last"
     subdir = checkpoint.BEST if which == "best" else checkpoint.CHECKPOINTS
