@@ -22,7 +22,7 @@ bought nothing (issue 35: 5.8 % against 6.0 % synthetic, 1 of 77 real targets ei
 The network (issue 23, ``benchmarks/RESULTS.md``): EfficientNet-Lite0 from its ImageNet weights
 (``backbone_weights="package"``, the ``zebrajax[lite0]`` extra), the stem and stages 1-5 (the two
 widest tail stages cut: half the step time), ASPP 64, decoder 32, 80x80 crops, 8-bit codes, one
-network per object (``objects_per_network="one"``), 1,000 steps each, Adam 1e-3 cosine for all
+network per object (``objects_per_network="one"``), 1,750 steps each, Adam 1e-3 cosine for all
 layers, and the BCE mask loss (the official L1 one has a fixed point at an empty mask:
 ``benchmarks/mask_collapse.py``).  One network per object against one shared network for the 8
 (``objects_per_network=all num_steps=8000``, the same 1,000 steps per object and step time):
@@ -36,10 +36,12 @@ optim.learning_rate=2e-3 num_steps=2000`` is the random-init recipe of issue 15.
 RANSAC/EPnP with a 2-output-cell threshold and an SQPnP refinement (chosen on the quick start's
 synthetic validation splits).
 
-Measured end to end (2026-12-21, 2 cores): synthesis 7 min, labels 2.5 min, 8 x 1,000 steps at
-0.46-0.49 s/step alone (about 9.5 min per object with compilation), about 85 min in all against
-a scaled budget of 152; 6.0 % ADD(-S) on the held-out synthetic scenes, 1.2 % / 3.8 % on the 77
-real targets of ``../shared`` with detections / ground-truth boxes (benchmarks/RESULTS.md).
+Measured end to end (2026-12-23, 2 cores, nothing else running): synthesis 10.3 min, labels
+4.5 min, 8 x 1,750 steps in 15.1-16.9 min each, 144 min in all against a scaled budget of 152
+(issue 35 spent the hour the 1,000-step recipe left on steps); 14.2 % ADD(-S) on the held-out
+synthetic scenes (6.0 % at 1,000 steps), 6.5 % / 5.1 % on the 77 real targets of ``../shared``
+with detections / ground-truth boxes (1.2 % / 3.8 % at 1,000; benchmarks/RESULTS.md).  The
+comparisons above were measured at 1,000 steps per object.
 """
 
 import os
@@ -70,7 +72,7 @@ def get_config(arg=None):
     c.optim.schedule = "cosine"
     c.optim.warmup_steps = 50
     c.objects_per_network = "one"
-    c.num_steps = 1_000  # per object
+    c.num_steps = 1_750  # per object: the budget's spare hour spent on steps (issue 35)
     c.checkpoint_every = 500
     c.log_every = 100
     c.pnp.threshold = 2.0
