@@ -162,3 +162,70 @@ def test_code_map_file_round_trip(tmp_path):
     with pytest.raises(FileNotFoundError, match="missing.png"):
         codemap.read_code_map(str(tmp_path / "missing.png"))
     assert not list(tmp_path.glob("*.tmp*"))
+
+
+def _flat_box(renderer_, key, colour, size=200.0):
+    import trimesh
+
+    box = trimesh.creation.box(extents=(size, size, size))
+    renderer_.add_color_model(key, box.vertices, box.faces,
+                              np.tile(np.asarray(colour, np.uint8), (len(box.vertices), 1)))
+
+
+@pytest.mark.parametrize("colour", [(150, 90, 50), (40, 60, 30), (255, 255, 255), (5, 12, 20),
+                                    (128, 128, 128), (230, 200, 10)])
+def test_vertex_colour_renders_as_itself_under_unit_ambient(colour):
+    # The shader lights in linear RGB and writes pow(c, 1/2.2): a vertex colour that is not
+    # decoded first renders paler ((150, 90, 50) came out as (200, 159, 122)).
+    Kc = np.array([[300.0, 0, 80], [0, 300.0, 60], [0, 0, 1]])
+    with renderer.Renderer(160, 120) as r:
+        _flat_box(r, "box", colour)
+        rgb, depth = r.render_rgb(["box"], [renderer.pose_matrix(np.eye(3), [0, 0, 800])], Kc,
+                                  lights=(), ambient=(1.0, 1.0, 1.0))
+    inside = rgb[depth > 0].astype(int)
+    assert len(inside) > 1000
+    assert np.abs(inside - np.asarray(colour)).max() <= 2, inside.mean(0)
+
+
+def test_prop_vertex_colours_are_decoded_like_the_objects():
+    import trimesh
+
+    box = trimesh.creation.box(extents=(200.0, 200.0, 200.0))
+    colour = np.array([150, 90, 50], np.uint8)
+    prop = renderer.Prop(box.vertices, box.faces, renderer.pose_matrix(np.eye(3), [0, 0, 800]),
+                         vertex_colors=np.tile(colour, (len(box.vertices), 1)))
+    Kc = np.array([[300.0, 0, 80], [0, 300.0, 60], [0, 0, 1]])
+    with renderer.Renderer(160, 120) as r:
+        rgb, depth = r.render_rgb([], [], Kc, lights=(), ambient=(1.0, 1.0, 1.0), props=(prop,))
+    assert np.abs(rgb[depth > 0].astype(int) - colour).max() <= 2
+
+
+def test_display_to_linear_inverts_the_shader_gamma():
+    x = np.arange(256, dtype=np.uint8)
+    lin = renderer.display_to_linear(x)
+    np.testing.assert_allclose(np.round(255 * lin ** (1 / 2.2)), x, atol=0.5)
+    np.testing.assert_allclose(renderer.display_to_linear(np.array([0.5])), 0.5 ** 2.2,
+                               rtol=1e-6)
+    with pytest.raises(ValueError, match="uint8"):
+        with renderer.Renderer(16, 16) as r:
+            r.add_color_model("f", np.eye(3) * 10, np.array([[0, 1, 2]]),
+                              np.ones((3, 3), np.float32))
+
+
+@pytest.mark.parametrize("kelvin", [2700.0, 4500.0, 7500.0])
+def test_light_colour_temperature_is_seen_in_its_own_colour(kelvin):
+    # A white surface under one head light of kelvin_linear(T) shows kelvin_rgb(T)'s hue: the
+    # rendered channels are (I * brdf * c_lin) ** (1 / 2.2) = (I * brdf) ** (1 / 2.2) * kelvin.
+    from zebrajax.rendering import photo
+
+    Kc = np.array([[300.0, 0, 80], [0, 300.0, 60], [0, 0, 1]])
+    with renderer.Renderer(160, 120) as r:
+        _flat_box(r, "box", (255, 255, 255))
+        rgb, depth = r.render_rgb(["box"], [renderer.pose_matrix(np.eye(3), [0, 0, 800])], Kc,
+                                  lights=[("directional", photo.kelvin_linear(kelvin), 1.0,
+                                           (0, 0, 1))], ambient=(0.0, 0.0, 0.0))
+    px = rgb[(depth > 0) & (rgb.max(-1) < 250)].astype(float)
+    assert len(px) > 500
+    want = photo.kelvin_rgb(kelvin)
+    got = px.mean(0) / px.mean(0).max()
+    np.testing.assert_allclose(got, want / want.max(), atol=0.03)

@@ -350,6 +350,95 @@ def test_color_augment_is_deterministic_per_rng_and_pure():
 
 
 # --------------------------------------------------------------------------------------------
+# The strong (GDRNPP) colour augmentation: PIL's ImageEnhance ops against PIL itself.
+# --------------------------------------------------------------------------------------------
+
+
+def _photo_like(seed=0, h=37, w=53):
+    rng = np.random.default_rng(seed)
+    img = (rng.random((h, w, 3)) * 255).astype(np.uint8)
+    img[5:20, 5:30] = (200, 50, 30)  # a flat patch: the smoothing and the grey mean matter
+    return img
+
+
+@pytest.mark.parametrize("name", ["Brightness", "Color", "Contrast", "Sharpness"])
+@pytest.mark.parametrize("factor", [0.0, 0.3, 1.0, 2.5, 20.0, 50.0])
+def test_enhance_ops_equal_pil(name, factor):
+    Image = pytest.importorskip("PIL.Image")
+    ImageEnhance = pytest.importorskip("PIL.ImageEnhance")
+    ours = {"Brightness": augment.enhance_brightness, "Color": augment.enhance_color,
+            "Contrast": augment.enhance_contrast, "Sharpness": augment.enhance_sharpness}[name]
+    for seed in range(3):
+        img = _photo_like(seed)
+        want = np.asarray(getattr(ImageEnhance, name)(Image.fromarray(img)).enhance(factor))
+        np.testing.assert_array_equal(ours(img, factor), want)
+
+
+def test_pil_luma_equals_pil_convert_l():
+    Image = pytest.importorskip("PIL.Image")
+    img = (np.random.default_rng(5).random((64, 64, 3)) * 255).astype(np.uint8)
+    np.testing.assert_array_equal(augment.pil_luma(img),
+                                  np.asarray(Image.fromarray(img).convert("L")))
+
+
+def test_grayscale_and_noise_closed_forms():
+    img = _photo_like()
+    np.testing.assert_array_equal(augment.grayscale(img, 0.0), img)
+    grey = augment.grayscale(img, 1.0).astype(int)
+    assert (grey[..., 0] == grey[..., 1]).all() and (grey[..., 1] == grey[..., 2]).all()
+    half = augment.grayscale(img, 0.5).astype(float)
+    np.testing.assert_allclose(half, 0.5 * img + 0.5 * grey, atol=0.51)
+    flat = np.full((200, 200, 3), 128, np.uint8)
+    noisy = augment.additive_gaussian_noise(flat, np.random.default_rng(0), 10.0).astype(float)
+    assert abs(noisy.std() - 10.0) < 0.3 and abs(noisy.mean() - 128.0) < 0.3
+    assert np.corrcoef(noisy[..., 0].ravel(), noisy[..., 1].ravel())[0, 1] < 0.05  # per channel
+
+
+def test_strong_augment_probabilities_and_purity():
+    img = _photo_like(h=48, w=64)
+    before = img.copy()
+    a = augment.strong_augment(img, np.random.default_rng(7), p=1.0)
+    np.testing.assert_array_equal(a, augment.strong_augment(img, np.random.default_rng(7), p=1.0))
+    np.testing.assert_array_equal(img, before)
+    np.testing.assert_array_equal(augment.strong_augment(img, np.random.default_rng(0), p=0.0),
+                                  img)
+    # p_all = 0.8 and 13 steps at p 0.1-0.5: an image is left unchanged about 20 % of the time
+    unchanged = np.mean([np.array_equal(augment.strong_augment(img, np.random.default_rng(s)),
+                                        img) for s in range(400)])
+    assert 0.14 < unchanged < 0.27
+
+
+def test_strong_augment_runs_every_step_once_in_a_random_order(monkeypatch):
+    calls = []
+    steps = tuple((1.0, (lambda i: lambda im, r, f: (calls.append(i), im)[1])(i))
+                  for i in range(len(augment.STRONG_STEPS)))
+    monkeypatch.setattr(augment, "STRONG_STEPS", steps)
+    orders = set()
+    for seed in range(10):
+        calls.clear()
+        augment.strong_augment(_photo_like(), np.random.default_rng(seed), p=1.0)
+        assert sorted(calls) == list(range(len(steps)))
+        orders.add(tuple(calls))
+    assert len(orders) == 10
+
+
+def test_train_transform_strong_colours():
+    e = _raw_sample()
+    strong = transforms.TrainTransform.from_defaults(color_kind="strong")
+    official = transforms.TrainTransform.from_defaults()
+    assert "strong" in repr(strong)
+    outs = [strong.random_map(e, np.random.default_rng(s))["image"] for s in range(20)]
+    ref = [official.random_map(e, np.random.default_rng(s))["image"] for s in range(20)]
+    # the strong one reaches far wider brightness than the official one
+    spread = np.ptp([o.mean() for o in outs])
+    assert spread > 2 * np.ptp([o.mean() for o in ref])
+    with pytest.raises(ValueError, match="color_augmentation"):
+        transforms.TrainTransform.from_defaults(color_kind="wild")
+    with pytest.raises(ValueError, match="host"):
+        transforms.TrainTransform.from_defaults(color_kind="strong", color_on_device=True)
+
+
+# --------------------------------------------------------------------------------------------
 # Grain transforms on an in-memory raw sample.
 # --------------------------------------------------------------------------------------------
 
@@ -410,3 +499,73 @@ def test_eval_transform_is_the_padded_box():
     assert "codes" not in s and "mask" not in s and s["image"].shape == (256, 256, 3)
     with pytest.raises(ValueError, match="even"):
         transforms.EvalTransform.from_defaults(input_size=255)
+
+
+# --------------------------------------------------------------------------------------------
+# Photos behind the training crops (GDRNPP's background replacement).
+# --------------------------------------------------------------------------------------------
+
+
+def test_list_photos_recursive_sorted_and_errors(tmp_path):
+    import cv2
+
+    from zebrajax.data import photos
+
+    (tmp_path / "b").mkdir()
+    for rel in ("b/2.jpg", "a.png", "b/1.PNG"):
+        cv2.imwrite(str(tmp_path / rel), np.zeros((4, 4, 3), np.uint8))
+    (tmp_path / "notes.txt").write_text("not a photo")
+    got = [p[len(str(tmp_path)) + 1:] for p in photos.list_photos(str(tmp_path))]
+    assert got == ["a.png", "b/1.PNG", "b/2.jpg"]
+    with pytest.raises(FileNotFoundError, match="nope"):
+        photos.list_photos(str(tmp_path / "nope"))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="empty"):
+        photos.list_photos(str(tmp_path / "empty"))
+
+
+def test_replace_background_keeps_the_mask_and_fills_the_rest(tmp_path):
+    import cv2
+
+    from zebrajax.data import photos
+
+    img = _photo_like(h=40, w=60)
+    keep = np.zeros((40, 60), bool)
+    keep[10:30, 20:40] = True
+    colour = (7, 200, 9)
+    path = str(tmp_path / "flat.png")
+    cv2.imwrite(path, np.full((50, 70, 3), colour[::-1], np.uint8))  # BGR on disk
+    out = photos.replace_background(img, keep, np.random.default_rng(0), [path])
+    np.testing.assert_array_equal(out[keep], img[keep])
+    assert (out[~keep] == colour).all()
+    # a photo window: every output pixel is a pixel of the (resized) photo's colours
+    ramp = np.tile(np.arange(256, dtype=np.uint8)[None, :, None], (8, 1, 3))
+    out = photos.replace_background(img, keep, np.random.default_rng(1), [ramp])
+    assert out[~keep].std() > 1  # not one flat colour: a window of the (5-10x scaled) ramp
+
+
+def test_train_transform_background_photos():
+    e = _raw_sample()
+    colour = np.array([7, 200, 9], np.uint8)
+    tr = transforms.TrainTransform.from_defaults(augment_color=False, background_p=1.0,
+                                                 background_photos=[np.full((50, 70, 3), colour)])
+    s = tr.random_map(e, np.random.default_rng(0))
+    # the output-map mask at input resolution: away from its boundary, inside is the image and
+    # outside is the photo
+    mask = np.kron(s["mask"], np.ones((2, 2), np.uint8)).astype(bool)
+    inner = np.zeros_like(mask)
+    inner[4:-4, 4:-4] = True
+    far = inner & ~np.kron(_dilated(s["mask"]), np.ones((2, 2), np.uint8)).astype(bool)
+    assert far.sum() > 1000
+    assert (s["image"][far] == colour).all()
+    assert not (s["image"][mask & inner] == colour).all(-1).any()
+    with pytest.raises(ValueError, match="background photos"):
+        transforms.TrainTransform.from_defaults(background_p=0.5)
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        transforms.TrainTransform.from_defaults(background_p=1.5, background_photos=["x.png"])
+
+
+def _dilated(m, r=2):
+    import cv2
+
+    return cv2.dilate(m.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0

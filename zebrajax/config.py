@@ -75,6 +75,15 @@ def base() -> ml_collections.ConfigDict:
     c.zoom_scale = (0.75, 1.25)  # the official aug_Bbox; times padding = the crop / box size
     c.zoom_shift = 0.25  # fraction of the box's width / height
     c.augment_color = True  # the reference's colour augmentation (p = 0.8)
+    # which one: "official" (ZebraPose's imgaug sequence) or "strong" (GDRNPP's AugCosyAAEGray:
+    # PIL-like brightness 0.1-6, contrast 0.2-50, saturation 0-20, sharpness 0-50, grayscale,
+    # noise, ... in a random order, p 0.8; zebrajax.data.augment.StrongParams), on the host
+    c.color_augmentation = "official"
+    # GDRNPP's background replacement: with probability train_background_p everything outside
+    # the object's visible mask becomes a random window of a photo of train_backgrounds (a
+    # folder, read when drawn, or "skimage"), before the colour augmentation
+    c.train_backgrounds = ""
+    c.train_background_p = 0.0
     # True: that augmentation runs in the jitted step on the crops (zebrajax.training.color), so
     # the host loader only reads and warps; False: on the host, on the full image (the official).
     c.augment_on_device = False
@@ -116,6 +125,9 @@ def base() -> ml_collections.ConfigDict:
     c.synthetic.occluders = 0  # table: up to this many primitives in front of an object
     c.synthetic.random_materials = False  # per-image metallic / roughness of each surface
     c.synthetic.camera_effects = False  # white balance, exposure, blur, noise, JPEG
+    # table: light the scene as a camera records it: fill light relative to the direct light,
+    # auto exposure and auto white balance on the lights (scenes.camera_exposure, issue 44)
+    c.synthetic.camera_exposure = False
     c.synthetic.rgb_format = "jpg"  # or "png"
     c.synthetic.jpg_quality = 95
     c.synthetic.images_per_scene = 1000  # images per BOP scene folder
@@ -373,6 +385,20 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
                          f"{cfg.object_sampling!r}")
     if cfg.get("loader", "decode") not in LOADERS:
         raise ValueError(f"loader must be one of {LOADERS}, got {cfg.loader!r}")
+    from zebrajax.data.augment import COLOR_AUGMENTATIONS
+
+    kind = cfg.get("color_augmentation", "official")
+    if kind not in COLOR_AUGMENTATIONS:
+        raise ValueError(f"color_augmentation must be one of {COLOR_AUGMENTATIONS}, got {kind!r}")
+    if kind != "official" and cfg.augment_on_device:
+        raise ValueError(f"color_augmentation={kind!r} runs on the host: set "
+                         "augment_on_device=False")
+    p_bg = float(cfg.get("train_background_p", 0.0))
+    if not 0.0 <= p_bg <= 1.0:
+        raise ValueError(f"train_background_p must lie in [0, 1], got {p_bg}")
+    if p_bg > 0 and not cfg.get("train_backgrounds", ""):
+        raise ValueError(f"train_background_p={p_bg} needs train_backgrounds (a folder of "
+                         "photos, or 'skimage')")
     data_seed(cfg)
 
 

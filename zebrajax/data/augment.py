@@ -262,3 +262,148 @@ def color_augment(img_rgb_uint8: np.ndarray, rng: np.random.Generator,
         if rng.random() < prob:
             out = op(out, rng, frame)
     return np.ascontiguousarray(out).reshape(shape)
+
+
+# --------------------------------------------------------------------------------------------
+# The strong colour augmentation of GDRNPP / CosyPose ("AugCosyAAEGray"), PIL semantics for the
+# ImageEnhance ops (imgaug's ``pillike`` runs PIL itself).
+# --------------------------------------------------------------------------------------------
+
+
+def _blend(degenerate: np.ndarray, img: np.ndarray, factor: float) -> np.ndarray:
+    """PIL's ``Image.blend(degenerate, img, factor)``: degenerate + factor x (img - degenerate),
+    clipped to [0, 255] and truncated (any factor >= 0: > 1 extrapolates)."""
+    d = degenerate.astype(np.float32)
+    out = d + np.float32(factor) * (img.astype(np.float32) - d)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def pil_luma(img: np.ndarray) -> np.ndarray:
+    """PIL's ``convert("L")`` of an RGB image: (R x 299 + G x 587 + B x 114) / 1000, rounded
+    (its fixed-point ITU-R 601-2 transform).  Returns (H, W) uint8."""
+    x = img.astype(np.int32)
+    return ((x[..., 0] * 19595 + x[..., 1] * 38470 + x[..., 2] * 7471 + 0x8000) >> 16).astype(
+        np.uint8)
+
+
+def enhance_brightness(img: np.ndarray, factor: float) -> np.ndarray:
+    """PIL ``ImageEnhance.Brightness``: a blend with black."""
+    img = _as_hwc(img)
+    return _blend(np.zeros_like(img), img, factor)
+
+
+def enhance_color(img: np.ndarray, factor: float) -> np.ndarray:
+    """PIL ``ImageEnhance.Color`` (saturation): a blend with the image's grey version."""
+    img = _as_hwc(img)
+    if img.shape[2] != 3:
+        return img.copy()
+    return _blend(np.repeat(pil_luma(img)[..., None], 3, axis=2), img, factor)
+
+
+def enhance_contrast(img: np.ndarray, factor: float) -> np.ndarray:
+    """PIL ``ImageEnhance.Contrast``: a blend with a flat image at the mean grey level (its
+    ``int(mean + 0.5)``)."""
+    img = _as_hwc(img)
+    grey = pil_luma(img) if img.shape[2] == 3 else img[..., 0]
+    mean = int(float(grey.mean()) + 0.5)
+    return _blend(np.full_like(img, mean), img, factor)
+
+
+_SMOOTH = np.array([[1, 1, 1], [1, 5, 1], [1, 1, 1]], np.float32) / 13.0  # PIL's SMOOTH
+
+
+def enhance_sharpness(img: np.ndarray, factor: float) -> np.ndarray:
+    """PIL ``ImageEnhance.Sharpness``: a blend with ``filter(SMOOTH)`` (3x3, centre 5, /13; the
+    one-pixel border is left unfiltered, as PIL does); factor > 1 sharpens."""
+    img = _as_hwc(img)
+    smooth = np.clip(cv2.filter2D(img.astype(np.float32), -1, _SMOOTH) + 0.5, 0, 255)
+    smooth = smooth.reshape(img.shape).astype(np.uint8)
+    smooth[0], smooth[-1], smooth[:, 0], smooth[:, -1] = img[0], img[-1], img[:, 0], img[:, -1]
+    return _blend(smooth, img, factor)
+
+
+def grayscale(img: np.ndarray, alpha: float) -> np.ndarray:
+    """imgaug ``Grayscale(alpha)``: (1 - alpha) x img + alpha x its grey (OpenCV's luminance),
+    rounded."""
+    img = _as_hwc(img)
+    if img.shape[2] != 3:
+        return img.copy()
+    grey = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)[..., None]
+    out = (1.0 - alpha) * img.astype(np.float32) + alpha * grey.astype(np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def additive_gaussian_noise(img: np.ndarray, rng: np.random.Generator,
+                            scale: float = 10.0) -> np.ndarray:
+    """imgaug ``AdditiveGaussianNoise(scale, per_channel=True)``: N(0, scale) per pixel and
+    channel, rounded and clipped."""
+    img = _as_hwc(img)
+    out = img.astype(np.float32) + rng.normal(0.0, scale, img.shape).astype(np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+@dataclasses.dataclass(frozen=True)
+class StrongParams:
+    """GDRNPP's ``AugCosyAAEGray`` (CosyPose's augmentation with AAE's ops and grayscale): every
+    step ``Sometimes(p, op)``, the steps in a random order per image, the whole sequence run
+    with probability ``p_all``."""
+
+    p_all: float = 0.8
+    dropout: tuple[float, float, float] = (0.5, 0.2, 0.05)  # Sometimes(0.5, CoarseDropout(...))
+    blur: tuple[float, float, float] = (0.4, 0.0, 3.0)  # Sometimes(0.4, GaussianBlur((0, 3)))
+    sharpness: tuple[float, float, float] = (0.3, 0.0, 50.0)  # pillike.EnhanceSharpness
+    contrast: tuple[float, float, float] = (0.3, 0.2, 50.0)  # pillike.EnhanceContrast
+    brightness: tuple[float, float, float] = (0.5, 0.1, 6.0)  # pillike.EnhanceBrightness
+    color: tuple[float, float, float] = (0.3, 0.0, 20.0)  # pillike.EnhanceColor
+    add: tuple[float, int, int, float] = (0.5, -25, 25, 0.3)  # Add((-25, 25), per_channel=0.3)
+    invert: tuple[float, float] = (0.3, 0.2)  # Sometimes(0.3, Invert(0.2, per_channel=True))
+    multiply_pc: tuple[float, float, float, float] = (0.5, 0.6, 1.4, 0.5)  # Multiply, pc 0.5
+    multiply: tuple[float, float, float] = (0.5, 0.6, 1.4)  # Multiply((0.6, 1.4))
+    noise: tuple[float, float] = (0.1, 10.0)  # Sometimes(0.1, AdditiveGaussianNoise(10, pc))
+    linear_contrast: tuple[float, float, float, float] = (0.5, 0.5, 2.2, 0.3)
+    grayscale: tuple[float, float, float] = (0.5, 0.0, 1.0)  # Grayscale(alpha=(0, 1))
+
+
+STRONG_COLOR = StrongParams()
+_S = STRONG_COLOR
+
+# (probability, op) of the strong sequence; ops take (img, rng, frame).  Shuffled per image.
+STRONG_STEPS = (
+    (_S.dropout[0], lambda im, r, f: coarse_dropout(im, r, _S.dropout[1], _S.dropout[2], frame=f)),
+    (_S.blur[0], lambda im, r, f: gaussian_blur(im, r, _S.blur[1:])),
+    (_S.sharpness[0], lambda im, r, f: enhance_sharpness(im, r.uniform(*_S.sharpness[1:]))),
+    (_S.contrast[0], lambda im, r, f: enhance_contrast(im, r.uniform(*_S.contrast[1:]))),
+    (_S.brightness[0], lambda im, r, f: enhance_brightness(im, r.uniform(*_S.brightness[1:]))),
+    (_S.color[0], lambda im, r, f: enhance_color(im, r.uniform(*_S.color[1:]))),
+    (_S.add[0], lambda im, r, f: add(im, r, _S.add[1:3], per_channel=_S.add[3])),
+    (_S.invert[0], lambda im, r, f: invert(im, r, _S.invert[1], per_channel=1.0)),
+    (_S.multiply_pc[0], lambda im, r, f: multiply(im, r, _S.multiply_pc[1:3],
+                                                  per_channel=_S.multiply_pc[3])),
+    (_S.multiply[0], lambda im, r, f: multiply(im, r, _S.multiply[1:], per_channel=0.0)),
+    (_S.noise[0], lambda im, r, f: additive_gaussian_noise(im, r, _S.noise[1])),
+    (_S.linear_contrast[0], lambda im, r, f: linear_contrast(
+        im, r, _S.linear_contrast[1:3], per_channel=_S.linear_contrast[3])),
+    (_S.grayscale[0], lambda im, r, f: grayscale(im, r.uniform(*_S.grayscale[1:]))),
+)
+
+COLOR_AUGMENTATIONS = ("official", "strong")
+
+
+def strong_augment(img_rgb_uint8: np.ndarray, rng: np.random.Generator,
+                   p: float = STRONG_COLOR.p_all,
+                   frame: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """GDRNPP's strong colour augmentation (:class:`StrongParams`) on the full image, as
+    :func:`color_augment` takes it (the same ``frame`` for a record's window; GaussianBlur's
+    sigma up to 3 reaches 9 px, past :data:`zebrajax.data.records.MARGIN`, so a window's blur
+    near its inner edges reflects there).  Returns a new (H, W, C) uint8 array."""
+    img = np.asarray(img_rgb_uint8)
+    shape = img.shape
+    out = _as_hwc(img)
+    if rng.random() >= p:
+        return img.copy()
+    for i in rng.permutation(len(STRONG_STEPS)):
+        prob, op = STRONG_STEPS[int(i)]
+        if rng.random() < prob:
+            out = op(out, rng, frame)
+    return np.ascontiguousarray(out).reshape(shape)
+

@@ -11,7 +11,8 @@ import grain
 import numpy as np
 
 from zebrajax import config
-from zebrajax.data.augment import color_augment
+from zebrajax.data import photos as photos_lib
+from zebrajax.data.augment import COLOR_AUGMENTATIONS, color_augment, strong_augment
 from zebrajax.data.crops import (check_method, crop_affines, pad_box, warp_image, warp_labels,
                                   zoom_in_box)
 
@@ -120,7 +121,10 @@ class TrainTransform(grain.transforms.RandomMap):
     """Raw :class:`zebrajax.data.pipeline.BopSource` sample -> training sample
     (see :func:`crop_sample`).
 
-    Steps, with the sample's rng: colour augmentation of the full image (``augment_color``, p 0.8)
+    Steps, with the sample's rng: with probability ``background_p`` everything outside the
+    visible mask replaced by a photo (:func:`zebrajax.data.photos.replace_background`) -> colour
+    augmentation of the full image (``augment_color``, p 0.8; ``color_kind`` "official" or
+    GDRNPP's "strong" one)
     -> zoom-in box around ``bbox_visib`` (``zoom_in``; else :func:`pad_box`) -> crops.  The rng is
     used in that order, so a sample is a pure function of the element and the rng's seed.
 
@@ -131,8 +135,16 @@ class TrainTransform(grain.transforms.RandomMap):
 
     def __init__(self, input_size: int, method: str, padding: float, augment_color: bool,
                  zoom_in: bool, zoom_scale: tuple[float, float], zoom_shift: float,
-                 color_p: float = 0.8, color_on_device: bool = False):
+                 color_p: float = 0.8, color_on_device: bool = False,
+                 color_kind: str = "official", background_photos: tuple | list = (),
+                 background_p: float = 0.0):
         _check_options(input_size, method)
+        if color_kind not in COLOR_AUGMENTATIONS:
+            raise ValueError(f"color_augmentation must be one of {COLOR_AUGMENTATIONS}, got "
+                             f"{color_kind!r}")
+        if color_kind != "official" and color_on_device:
+            raise ValueError(f"color_augmentation={color_kind!r} runs on the host: it needs "
+                             "augment_on_device=False")
         if not (0 < zoom_scale[0] <= zoom_scale[1]) or not zoom_shift >= 0:
             raise ValueError(f"zoom_scale must be 0 < lo <= hi and zoom_shift >= 0, got "
                              f"{zoom_scale}, {zoom_shift}")
@@ -147,6 +159,16 @@ class TrainTransform(grain.transforms.RandomMap):
         # The colour augmentation left to the jitted step (zebrajax.training.color): the sample
         # then carries "image_size", the full image's (W, H), beside its "crop".
         self.color_on_device = bool(color_on_device)
+        self.color_kind = color_kind  # "official" (p color_p) or "strong" (GDRNPP's, p 0.8)
+        if not 0.0 <= background_p <= 1.0:
+            raise ValueError(f"background_p must lie in [0, 1], got {background_p}")
+        if background_p > 0 and not background_photos:
+            raise ValueError(f"background_p={background_p} needs background photos "
+                             "(train_backgrounds: a folder of photos, or 'skimage')")
+        # photos (paths or arrays) that replace everything outside the object's visible mask
+        # with probability background_p, before the colour augmentation (GDRNPP's BG05)
+        self.background_photos = list(background_photos)
+        self.background_p = float(background_p)
 
     @classmethod
     def from_config(cls, cfg, **changes) -> "TrainTransform":
@@ -155,7 +177,11 @@ class TrainTransform(grain.transforms.RandomMap):
         kw = dict(input_size=cfg.input_size, method=cfg.crop_method, padding=cfg.padding,
                   augment_color=cfg.augment_color, zoom_in=cfg.zoom_in,
                   zoom_scale=tuple(cfg.zoom_scale), zoom_shift=float(cfg.zoom_shift),
-                  color_on_device=bool(cfg.get("augment_on_device", False)))
+                  color_on_device=bool(cfg.get("augment_on_device", False)),
+                  color_kind=cfg.get("color_augmentation", "official"),
+                  background_p=float(cfg.get("train_background_p", 0.0)))
+        if kw["background_p"] > 0:  # listed only where used
+            kw["background_photos"] = photos_lib.photo_source(cfg.get("train_backgrounds", ""))
         return cls(**{**kw, **changes})
 
     @classmethod
@@ -171,7 +197,12 @@ class TrainTransform(grain.transforms.RandomMap):
         img = element["image"]
         if img.ndim == 2:
             img = np.repeat(img[:, :, None], 3, axis=2)
-        if self.augment_color and not self.color_on_device:
+        if self.background_p > 0 and rng.random() < self.background_p:
+            img = photos_lib.replace_background(img, element["mask_visib"], rng,
+                                                self.background_photos)
+        if self.augment_color and self.color_kind == "strong":
+            img = strong_augment(img, rng, frame=color_frame(element))
+        elif self.augment_color and not self.color_on_device:
             img = color_augment(img, rng, self.color_p, frame=color_frame(element))
         element["image"] = img
         if self.zoom_in:
@@ -188,7 +219,9 @@ class TrainTransform(grain.transforms.RandomMap):
         return (f"TrainTransform(input_size={self.input_size}, method={self.method!r}, "
                 f"padding={self.padding}, augment_color={self.augment_color}, "
                 f"zoom_in={self.zoom_in}, zoom_scale={self.zoom_scale}, "
-                f"zoom_shift={self.zoom_shift}, color_on_device={self.color_on_device})")
+                f"zoom_shift={self.zoom_shift}, color_on_device={self.color_on_device}, "
+                f"color_kind={self.color_kind!r}, background_p={self.background_p}, "
+                f"background_photos={len(self.background_photos)})")
 
 
 class EvalTransform(grain.transforms.Map):

@@ -6,10 +6,12 @@ image stays a pure function of (seed, index).
 
 from __future__ import annotations
 
-import os
-
 import cv2
 import numpy as np
+
+from zebrajax.data import photos
+from zebrajax.rendering.renderer import DISPLAY_GAMMA
+
 
 def _value_noise(rng, h, w, octaves=4) -> np.ndarray:
     out = np.zeros((h, w, 3), np.float32)
@@ -64,9 +66,10 @@ SKIMAGE_BACKGROUNDS = "skimage"  # background_dir value: scikit-image's sample p
 
 def natural_images(background_dir: str) -> list[np.ndarray]:
     """Natural background images: none for "" (procedural backgrounds only), scikit-image's
-    sample photos for ``"skimage"`` (an error where it is not installed), else every image of
-    the folder ``background_dir``.  Never a silent choice: the same config gives the same data
-    on every machine."""
+    sample photos for ``"skimage"`` (an error where it is not installed), else every image
+    under the folder ``background_dir`` (:func:`zebrajax.data.photos.list_photos`; larger than
+    :data:`NATURAL_MAX_SIDE` px scaled down).  Never a silent choice: the same config gives the
+    same data on every machine."""
     if not background_dir:
         return []
     out = []
@@ -81,16 +84,20 @@ def natural_images(background_dir: str) -> list[np.ndarray]:
             img = np.asarray(getattr(skdata, name)())
             out.append(img[:, :, :3].astype(np.uint8))
         return out
-    if not os.path.isdir(background_dir):
-        raise FileNotFoundError(f"--backgrounds folder not found: {background_dir}")
-    for name in sorted(os.listdir(background_dir)):
-        if name.lower().endswith((".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")):
-            img = cv2.imread(os.path.join(background_dir, name), cv2.IMREAD_COLOR)
-            if img is not None:
-                out.append(img[:, :, ::-1].copy())
+    for path in photos.list_photos(background_dir):
+        img = cv2.imread(path, cv2.IMREAD_COLOR)
+        if img is None:
+            continue
+        scale = NATURAL_MAX_SIDE / max(img.shape[:2])
+        if scale < 1:  # textures are 128-256 px and backgrounds 640 x 480: bound the memory
+            img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        out.append(img[:, :, ::-1].copy())
     if not out:
         raise ValueError(f"--backgrounds folder has no readable images: {background_dir}")
     return out
+
+
+NATURAL_MAX_SIDE = 800  # px: natural images are kept at most this large
 
 
 def random_background(rng, h, w, natural: list[np.ndarray]) -> np.ndarray:
@@ -135,6 +142,14 @@ def kelvin_rgb(temperature: float) -> np.ndarray:
         b = 255.0
     rgb = np.clip(np.array([r, g, b]), 0.0, 255.0) / 255.0
     return rgb / rgb.max()
+
+
+def kelvin_linear(temperature: float) -> np.ndarray:
+    """(3,) :func:`kelvin_rgb` as a light's linear RGB colour (max channel 1).  The fit gives the
+    colour as displayed (sRGB-like); the renderer lights in linear RGB and gamma-encodes its
+    output (:data:`~zebrajax.rendering.renderer.DISPLAY_GAMMA`), so a white surface under this light
+    alone is seen in :func:`kelvin_rgb`'s colour, not in a paler one."""
+    return kelvin_rgb(temperature) ** DISPLAY_GAMMA
 
 
 def surface_texture(rng: np.random.Generator, size: int, natural: list[np.ndarray]) -> np.ndarray:

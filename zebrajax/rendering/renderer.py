@@ -14,6 +14,13 @@ image size.  Two pixel-centre conventions:
   ``scene_gt_info.json`` exactly (75 of 75, against 6 of 75 for "opencv", all within 1 px), so
   :class:`SceneAnnotator` uses it by default for masks and ``scene_gt_info``.
 
+Colour: pyrender's fragment shader lights in linear RGB and writes ``pow(linear, 1 / 2.2)``
+(:data:`DISPLAY_GAMMA`).  It decodes textures from sRGB itself, but not vertex colours, so
+:meth:`Renderer.add_color_model` and :class:`Prop` take vertex colours as stored in a model
+(sRGB, what a camera recorded) and decode them here with the shader's own gamma before upload:
+a surface under a unit white ambient light renders in its own colour.  Light and ambient colours
+are linear radiance (:func:`zebrajax.rendering.photo.kelvin_linear` for a colour temperature).
+
 Code maps: each face is drawn in the flat colour of its face code (24-bit RGB, no lighting, no
 interpolation); the object mask comes from the depth buffer (depth > 0), so code 0 and background
 never mix up.  Background is ``BACKGROUND = -1`` in the int32 maps this module returns.
@@ -29,6 +36,15 @@ from zebrajax.formats.codemap import BACKGROUND, codes_to_rgb, rgb_to_codes
 from zebrajax.rendering.gl import load_pyrender
 
 PIXEL_CENTERS = ("opencv", "bop", "opengl")
+DISPLAY_GAMMA = 2.2  # pyrender's mesh.frag encodes its output as pow(colour, 1 / 2.2)
+
+
+def display_to_linear(rgb) -> np.ndarray:
+    """Colours as displayed (uint8 0-255, or floats in [0, 1]) -> the linear values whose
+    shader output is those colours again: ``(rgb / 255) ** 2.2`` for uint8.  float32."""
+    x = np.asarray(rgb)
+    x = x.astype(np.float32) / 255.0 if x.dtype == np.uint8 else x.astype(np.float32)
+    return np.power(np.clip(x, 0.0, 1.0), np.float32(DISPLAY_GAMMA))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,13 +144,18 @@ class Renderer:
 
     def _shaded_primitive(self, tm, vertex_colors=None, metallic=0.0, roughness=0.7,
                           uv=None, texture=None):
-        """A lit primitive of a trimesh: per-vertex colours (N, 3) uint8, or ``uv`` (N, 2) into
-        ``texture`` (H, W, 3) uint8, or a flat light grey."""
+        """A lit primitive of a trimesh: per-vertex colours (N, 3) uint8 sRGB, or ``uv`` (N, 2)
+        into ``texture`` (H, W, 3) uint8 sRGB, or a flat light grey (178 of 255 as displayed).
+        Vertex colours are decoded to linear here (:func:`display_to_linear`): the shader
+        multiplies them into its linear lighting and decodes only textures itself."""
         if vertex_colors is None:
-            colors = np.full((len(tm.vertices), 4), 0.7, np.float32)
+            vc = np.full((len(tm.vertices), 3), display_to_linear(0.7), np.float32)
         else:
-            vc = np.asarray(vertex_colors, np.float32)[:, :3] / 255.0
-            colors = np.concatenate([vc, np.ones((len(vc), 1), np.float32)], 1)
+            vc = np.asarray(vertex_colors)[:, :3]
+            if vc.dtype != np.uint8:
+                raise ValueError(f"vertex colours must be uint8 (0-255 sRGB), got {vc.dtype}")
+            vc = display_to_linear(vc)
+        colors = np.concatenate([vc, np.ones((len(vc), 1), np.float32)], 1)
         tex = None
         if texture is not None:
             tex = self._pr.Texture(source=np.ascontiguousarray(texture, np.uint8),
@@ -236,11 +257,13 @@ class Renderer:
 
         Args:
           keys: registered colour models; poses: (4, 4) model -> camera, mm.
-          lights: (kind, colour (3,), intensity, vector (3,)) tuples in the OpenCV camera frame:
+          lights: (kind, colour (3,) linear RGB, intensity, vector (3,)) tuples in the OpenCV
+            camera frame:
             kind "directional" (the vector is the direction the light travels; (0, 0, 1) is a
             head light), "point" (the light sits at ``-vector * 1000`` mm) or "point_at" (the
             vector is the light's position, mm).
-          ambient: ambient light colour.
+          ambient: ambient light colour, linear RGB (a white surface under ambient ``a`` and no
+            other light renders as ``a ** (1 / 2.2)``).
           props: :class:`Prop` meshes drawn for this image only (a table, distractors); they
             cover the objects in the RGB and the depth like any other surface.
           materials: {key: (metallic, roughness)} for this image (default: as registered).

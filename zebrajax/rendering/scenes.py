@@ -10,7 +10,8 @@ Three ways to pose the objects (``synthetic.views``):
   ``synthetic.tilt`` deg) at non-overlapping places, with up to ``synthetic.distractors``
   random textured primitives around them and up to ``synthetic.occluders`` primitives set
   between the camera and an object; 1-3 point lights above the table (colour temperature
-  2,700-7,500 K) and often a directional one.  These are the ranges a BOP dataset card gives
+  2,700-7,500 K, as linear light: :func:`zebrajax.rendering.photo.kelvin_linear`) and often a
+  directional one.  These are the ranges a BOP dataset card gives
   (LM: objects at 346-1,500 mm, elevation 0-90 deg, any azimuth).
 
 Functions take the generator they draw from, so an image is a pure function of (seed, index).
@@ -262,19 +263,87 @@ def sample_table_scene(rng, obj_ids: list[int], shapes: dict, cfg, natural=()) -
         props.append(_prop(rng, m, rot_z(rng.uniform(0, 2 * np.pi)), [*xy, 0.0], T_cw,
                            natural, cfg.random_materials))
 
-    lights = []
+    lights, ambient = sample_table_lights(rng, R_cw, R_cw @ center + t_cw,
+                                          camera=cfg.camera_exposure)
+    return Scene(instances, tuple(props), tuple(lights), ambient, materials or None)
+
+
+def sample_table_lights(rng, R_cw: np.ndarray, center_cam: np.ndarray,
+                        light_colour=photo.kelvin_linear, camera: bool = False):
+    """The lights of a table-top scene: 1-3 point lights 0.8-2.5 m above the table within
+    1.5 m of the point looked at (colour temperature 2,700-7,500 K, intensity such that the
+    irradiance at that point is 1.5-5 for any height), with p 0.6 a directional light from above
+    (4,000-7,500 K, 0.5-3), and an ambient light (3,000-7,500 K) of 0.05-0.35; colours linear
+    (:func:`photo.kelvin_linear`).  ``R_cw`` turns table (world, z up) directions into the
+    camera frame and ``center_cam`` is the point looked at in camera coordinates (mm);
+    ``light_colour`` maps a temperature (K) to the RGB given to the renderer.
+
+    ``camera=True`` lights the scene as a camera records it (:func:`camera_exposure`): the
+    ambient (fill) light is 10-60 % of the direct irradiance on the table at that point instead
+    of an absolute level, and the camera's auto exposure and white balance are applied to the
+    light colours and intensities (the same random draws either way).
+
+    Returns ``(lights, ambient)`` as :meth:`Renderer.render_rgb` takes them."""
+    lights, irradiance = [], []
     for _ in range(int(rng.integers(1, 4))):
-        p_w = center + np.array([rng.uniform(-1500, 1500), rng.uniform(-1500, 1500),
-                                 rng.uniform(800, 2500)])
-        d2 = float(np.sum((p_w - center) ** 2))
-        lights.append(("point_at", photo.kelvin_rgb(rng.uniform(2700, 7500)),
-                       rng.uniform(1.5, 5.0) * d2, R_cw @ p_w + t_cw))
+        offset = np.array([rng.uniform(-1500, 1500), rng.uniform(-1500, 1500),
+                           rng.uniform(800, 2500)])
+        d2 = float(np.sum(offset ** 2))
+        colour = light_colour(rng.uniform(2700, 7500))
+        e = rng.uniform(1.5, 5.0)
+        lights.append(("point_at", colour, e * d2, center_cam + R_cw @ offset))
+        irradiance.append(e * offset[2] / np.sqrt(d2))  # on the table, at the point looked at
     if rng.random() < 0.6:
         d_w = np.array([*rng.normal(size=2) * 0.5, -1.0])
-        lights.append(("directional", photo.kelvin_rgb(rng.uniform(4000, 7500)),
-                       rng.uniform(0.5, 3.0), R_cw @ d_w))
-    ambient = tuple(rng.uniform(0.05, 0.35) * photo.kelvin_rgb(rng.uniform(3000, 7500)))
-    return Scene(instances, tuple(props), tuple(lights), ambient, materials or None)
+        e = rng.uniform(0.5, 3.0)
+        lights.append(("directional", light_colour(rng.uniform(4000, 7500)), e, R_cw @ d_w))
+        irradiance.append(e / np.linalg.norm(d_w))
+    if not camera:
+        ambient = tuple(rng.uniform(0.05, 0.35) * light_colour(rng.uniform(3000, 7500)))
+        return lights, ambient
+    fill = rng.uniform(0.1, 1.0)
+    ambient_colour = light_colour(rng.uniform(3000, 7500))
+    return camera_exposure(lights, irradiance, fill, ambient_colour)
+
+
+AUTO_EXPOSURE_WHITE = 1.0  # metering for 18 % grey: a white surface facing up reads full scale
+
+
+def camera_exposure(lights, irradiance, fill: float, ambient_colour,
+                    white: float = AUTO_EXPOSURE_WHITE):
+    """What a camera's auto exposure and auto white balance do to a scene, applied to its lights
+    (the render is linear in them, so this equals gains on the raw image before clipping).
+
+    Args:
+      lights: (kind, colour (3,) linear, intensity, vector) tuples.
+      irradiance: per light, the irradiance it gives a table-facing surface at the point looked
+        at (intensity / d^2 x cosine for a point light, intensity x cosine for a directional one).
+      fill: the ambient light's share of that direct irradiance (a white surface in shadow then
+        reads ``fill`` x what it reads when directly lit).
+      ambient_colour: (3,) linear.
+      white: the linear level a white Lambertian surface facing up at that point is exposed to.
+
+    White balance: the irradiance-weighted mean light colour becomes grey of its own luminance
+    (Rec. 709 weights), so one light's colour cast is removed and mixed lights keep their
+    differences.  Exposure: the shader's Lambertian term is albedo / pi x irradiance and its
+    ambient term albedo x ambient, so the lights are scaled until a white surface at the point
+    looked at reads ``white``.  Returns ``(lights, ambient)``.
+    """
+    irradiance = np.asarray(irradiance, np.float64)
+    direct = float(irradiance.sum())
+    ambient = fill * direct / np.pi * np.asarray(ambient_colour, np.float64)
+    weights = np.concatenate([irradiance, [fill * direct]])
+    colours = np.stack([np.asarray(c, np.float64) for _, c, _, _ in lights]
+                       + [np.asarray(ambient_colour, np.float64)])
+    mean = weights @ colours / weights.sum()
+    gains = float(mean @ LUMA) / np.maximum(mean, 1e-6)
+    k = white / ((1.0 + fill) * direct / np.pi)
+    out = [(kind, np.asarray(c, np.float64) * gains, intensity * k, v)
+           for kind, c, intensity, v in lights]
+    return out, tuple(ambient * gains * k)
+
+
+LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance of linear RGB
 
 
 def _table(rng, center, T_cw, natural, materials: bool) -> Prop:

@@ -79,6 +79,7 @@ class SynthConfig:
     occluders: int  # table: up to this many primitives between the camera and an object
     random_materials: bool  # per-image metallic / roughness of every surface
     camera_effects: bool  # white balance, exposure, blur, sensor noise, JPEG (else mild noise)
+    camera_exposure: bool  # table: fill light, auto exposure and white balance on the lights
     rgb_format: str  # "jpg" or "png"
     jpg_quality: int
     images_per_scene: int
@@ -101,6 +102,9 @@ class SynthConfig:
         if self.distractors < 0 or self.occluders < 0:
             raise ValueError(f"synthetic.distractors ({self.distractors}) and occluders "
                              f"({self.occluders}) must be >= 0")
+        if self.camera_exposure and self.views != "table":
+            raise ValueError("synthetic.camera_exposure exposes for the table's lights: it needs "
+                             f"views='table', got views={self.views!r}")
         if (self.distractors or self.occluders) and self.views != "table":
             raise ValueError("synthetic.distractors and occluders stand on the table: they need "
                              f"views='table', got views={self.views!r}")
@@ -137,7 +141,10 @@ class SynthConfig:
                 "max_objects": self.max_objects, "min_size": self.min_size,
                 "max_size": self.max_size, "spread": self.spread, "rgb_format": self.rgb_format,
                 "jpg_quality": self.jpg_quality, "images_per_scene": self.images_per_scene,
-                "background_dir": self.backgrounds, "views": self.views, **self._new_fields()}
+                "background_dir": self.backgrounds, "views": self.views,
+                # vertex and light colours decoded from sRGB before linear shading (issue 44):
+                # a split rendered before that shows paler objects and does not resume
+                "colour": COLOUR_PIPELINE, **self._new_fields()}
 
     def _new_fields(self) -> dict:
         """The fields added with table-top scenes, recorded only where they are used, so that
@@ -151,10 +158,13 @@ class SynthConfig:
             out["random_materials"] = True
         if self.camera_effects:
             out["camera_effects"] = True
+        if self.camera_exposure:
+            out["camera_exposure"] = True
         return out
 
 
 VIEWS = ("sphere", "upper", "table")
+COLOUR_PIPELINE = "srgb-decoded"  # synthesis.json's "colour": how colours reach the shader
 
 
 def _init_worker(models_dir: str, obj_ids: list[int], cfg: SynthConfig,
