@@ -535,12 +535,12 @@ def test_replace_background_keeps_the_mask_and_fills_the_rest(tmp_path):
     colour = (7, 200, 9)
     path = str(tmp_path / "flat.png")
     cv2.imwrite(path, np.full((50, 70, 3), colour[::-1], np.uint8))  # BGR on disk
-    out = photos.replace_background(img, keep, np.random.default_rng(0), [path])
+    out = photos.replace_background(img, keep, np.random.default_rng(0), photos.Photos([path]))
     np.testing.assert_array_equal(out[keep], img[keep])
     assert (out[~keep] == colour).all()
     # a photo window: every output pixel is a pixel of the (resized) photo's colours
     ramp = np.tile(np.arange(256, dtype=np.uint8)[None, :, None], (8, 1, 3))
-    out = photos.replace_background(img, keep, np.random.default_rng(1), [ramp])
+    out = photos.replace_background(img, keep, np.random.default_rng(1), photos.Photos([ramp]))
     assert out[~keep].std() > 1  # not one flat colour: a window of the (5-10x scaled) ramp
 
 
@@ -563,6 +563,35 @@ def test_train_transform_background_photos():
         transforms.TrainTransform.from_defaults(background_p=0.5)
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         transforms.TrainTransform.from_defaults(background_p=1.5, background_photos=["x.png"])
+
+
+def test_ufoai_photos_from_an_archive(tmp_path):
+    import pickle
+    import zipfile
+
+    import cv2
+
+    from zebrajax.data import photos
+
+    rng = np.random.default_rng(0)
+    textured = (rng.random((160, 200, 3)) * 255).astype(np.uint8)
+    members = {"textures/tex_nature/bark.jpg": textured,  # kept
+               "textures/tex_nature/bark_nm.png": textured,  # a normal map: left out
+               "textures/tex_ufo/hull.png": textured,  # a sci-fi folder: left out
+               "textures/tex_pics/small.png": textured[:100],  # under 128 px: left out
+               "textures/tex_pics/blank.png": np.zeros((200, 200, 3), np.uint8),  # flat
+               "textures/tex_mattn/wall.png": textured[:, ::-1]}  # kept
+    pk3 = str(tmp_path / "0textures.pk3")
+    with zipfile.ZipFile(pk3, "w") as z:
+        for name, img in members.items():
+            z.writestr(name, cv2.imencode("." + name.rsplit(".", 1)[1], img[..., ::-1])[1].tobytes())
+    src = photos.ufoai_photos(pk3)
+    assert src.items == ["textures/tex_mattn/wall.png", "textures/tex_nature/bark.jpg"]
+    np.testing.assert_array_equal(src.read(0), textured[:, ::-1])  # png: lossless, RGB order
+    again = pickle.loads(pickle.dumps(src))  # a loader worker gets paths, opens its own handle
+    assert again.read(1).shape == (160, 200, 3)
+    with pytest.raises(FileNotFoundError, match="ufoai-textures"):
+        photos.ufoai_photos(str(tmp_path / "missing.pk3"))
 
 
 def _dilated(m, r=2):

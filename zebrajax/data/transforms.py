@@ -136,7 +136,7 @@ class TrainTransform(grain.transforms.RandomMap):
     def __init__(self, input_size: int, method: str, padding: float, augment_color: bool,
                  zoom_in: bool, zoom_scale: tuple[float, float], zoom_shift: float,
                  color_p: float = 0.8, color_on_device: bool = False,
-                 color_kind: str = "official", background_photos: tuple | list = (),
+                 color_kind: str = "official", background_photos=None,
                  background_p: float = 0.0):
         _check_options(input_size, method)
         if color_kind not in COLOR_AUGMENTATIONS:
@@ -162,12 +162,14 @@ class TrainTransform(grain.transforms.RandomMap):
         self.color_kind = color_kind  # "official" (p color_p) or "strong" (GDRNPP's, p 0.8)
         if not 0.0 <= background_p <= 1.0:
             raise ValueError(f"background_p must lie in [0, 1], got {background_p}")
-        if background_p > 0 and not background_photos:
+        if not isinstance(background_photos, photos_lib.Photos):
+            background_photos = photos_lib.Photos(list(background_photos or ()))
+        if background_p > 0 and not len(background_photos):
             raise ValueError(f"background_p={background_p} needs background photos "
                              "(train_backgrounds: a folder of photos, or 'skimage')")
         # photos (paths or arrays) that replace everything outside the object's visible mask
         # with probability background_p, before the colour augmentation (GDRNPP's BG05)
-        self.background_photos = list(background_photos)
+        self.background_photos = background_photos
         self.background_p = float(background_p)
 
     @classmethod

@@ -66,9 +66,10 @@ SKIMAGE_BACKGROUNDS = "skimage"  # background_dir value: scikit-image's sample p
 
 def natural_images(background_dir: str) -> list[np.ndarray]:
     """Natural background images: none for "" (procedural backgrounds only), scikit-image's
-    sample photos for ``"skimage"`` (an error where it is not installed), else every image
-    under the folder ``background_dir`` (:func:`zebrajax.data.photos.list_photos`; larger than
-    :data:`NATURAL_MAX_SIDE` px scaled down).  Never a silent choice: the same config gives the
+    sample photos for ``"skimage"`` (an error where it is not installed), the photographic
+    textures of Debian's ufoai-textures for ``"ufoai"``, else every image under the folder
+    ``background_dir`` (:func:`zebrajax.data.photos.photo_source`); those larger than
+    :data:`NATURAL_MAX_SIDE` px are scaled down.  Never a silent choice: the same config gives the
     same data on every machine."""
     if not background_dir:
         return []
@@ -84,14 +85,16 @@ def natural_images(background_dir: str) -> list[np.ndarray]:
             img = np.asarray(getattr(skdata, name)())
             out.append(img[:, :, :3].astype(np.uint8))
         return out
-    for path in photos.list_photos(background_dir):
-        img = cv2.imread(path, cv2.IMREAD_COLOR)
-        if img is None:
+    source = photos.photo_source(background_dir)
+    for i in range(len(source)):
+        try:
+            img = source.read(i)
+        except ValueError:  # an unreadable file in a folder is skipped
             continue
         scale = NATURAL_MAX_SIDE / max(img.shape[:2])
         if scale < 1:  # textures are 128-256 px and backgrounds 640 x 480: bound the memory
             img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        out.append(img[:, :, ::-1].copy())
+        out.append(np.ascontiguousarray(img))
     if not out:
         raise ValueError(f"--backgrounds folder has no readable images: {background_dir}")
     return out
