@@ -208,3 +208,59 @@ def test_a_model_without_colours_is_reported(tmp_path):
     box.export(tmp_path / "obj_000001.ply")
     msgs = synthesis.check_models(str(tmp_path), [1])
     assert len(msgs) == 1 and "obj_000001.ply" in msgs[0] and "flat colour" in msgs[0]
+
+
+def test_camera_exposure_closed_form():
+    # Two point lights (irradiance 2 and 1 on the table at the point looked at) and a
+    # directional one (0.5): warm, cool and neutral.
+    warm, cool = photo.kelvin_linear(2700), photo.kelvin_linear(9000)
+    lights = [("point_at", warm, 2e6, np.zeros(3)), ("point_at", cool, 1e6, np.zeros(3)),
+              ("directional", np.ones(3), 0.5, np.array([0, 0, 1.0]))]
+    irradiance, fill, amb = [2.0, 1.0, 0.5], 0.3, photo.kelvin_linear(5000)
+    out, ambient = scenes.camera_exposure(lights, irradiance, fill, amb, white=0.9)
+    direct = 3.5
+    # auto exposure: a white Lambertian surface facing up reads albedo / pi x irradiance plus
+    # albedo x ambient; after the scale that is `white` in luminance
+    k = out[0][2] / lights[0][2]
+    assert all(np.isclose(o[2] / l[2], k) for o, l in zip(out, lights))
+    gains = out[0][1] / warm
+    np.testing.assert_allclose(out[1][1] / cool, gains)
+    mean = (2.0 * warm + 1.0 * cool + 0.5 * np.ones(3) + fill * direct * amb) / (direct * 1.3)
+    luma = np.array([0.2126, 0.7152, 0.0722])
+    np.testing.assert_allclose(mean * gains, mean @ luma)  # white balance: the mean is grey
+    np.testing.assert_allclose(np.asarray(ambient), fill * direct / np.pi * amb * gains * k)
+    # the white surface's reading, per channel, from the lights as the renderer gets them
+    reading = sum(e * k * np.asarray(o[1]) for e, o in zip(irradiance, out)) / np.pi
+    reading = reading + np.asarray(ambient)
+    np.testing.assert_allclose(reading, 0.9, rtol=1e-9)
+
+
+def test_camera_exposure_removes_one_light_s_cast():
+    # a white box under one warm light: as rendered without white balance it is orange, with
+    # the camera's white balance it is grey (within a few levels)
+    import trimesh
+
+    box = trimesh.creation.box(extents=(200.0, 200.0, 200.0))
+    Kc = np.array([[300.0, 0, 80], [0, 300.0, 60], [0, 0, 1]])
+    lights = [("directional", photo.kelvin_linear(2700), 2.0, (0, 0, 1))]
+    with renderer.Renderer(160, 120) as r:
+        r.add_color_model("box", box.vertices, box.faces,
+                          np.full((len(box.vertices), 3), 230, np.uint8))
+        pose = [renderer.pose_matrix(np.eye(3), [0, 0, 800])]
+        raw, depth = r.render_rgb(["box"], pose, Kc, lights, (0.0, 0.0, 0.0))
+        wb, ambient = scenes.camera_exposure(lights, [2.0], 0.2, photo.kelvin_linear(2700))
+        balanced, _ = r.render_rgb(["box"], pose, Kc, wb, ambient)
+    a, b = raw[depth > 0].astype(float).mean(0), balanced[depth > 0].astype(float).mean(0)
+    assert a[0] - a[2] > 80  # orange
+    assert np.ptp(b) < 4, b  # grey
+
+
+def test_camera_lights_use_the_same_draws():
+    # camera=True changes what the draws mean, not which numbers are drawn: the rest of an
+    # image (background, camera effects) stays the same for either setting
+    R = np.eye(3)
+    for seed in range(5):
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        la, _ = scenes.sample_table_lights(a, R, np.array([0, 0, 800.0]))
+        lb, _ = scenes.sample_table_lights(b, R, np.array([0, 0, 800.0]), camera=True)
+        assert len(la) == len(lb) and a.random() == b.random()

@@ -327,7 +327,8 @@ def camera_exposure(lights, irradiance, fill: float, ambient_colour,
     (Rec. 709 weights), so one light's colour cast is removed and mixed lights keep their
     differences.  Exposure: the shader's Lambertian term is albedo / pi x irradiance and its
     ambient term albedo x ambient, so the lights are scaled until a white surface at the point
-    looked at reads ``white``.  Returns ``(lights, ambient)``.
+    looked at reads ``white`` in every channel (luminance metering: a warm scene is not left
+    darker by its colour).  Returns ``(lights, ambient)``.
     """
     irradiance = np.asarray(irradiance, np.float64)
     direct = float(irradiance.sum())
@@ -336,8 +337,9 @@ def camera_exposure(lights, irradiance, fill: float, ambient_colour,
     colours = np.stack([np.asarray(c, np.float64) for _, c, _, _ in lights]
                        + [np.asarray(ambient_colour, np.float64)])
     mean = weights @ colours / weights.sum()
-    gains = float(mean @ LUMA) / np.maximum(mean, 1e-6)
-    k = white / ((1.0 + fill) * direct / np.pi)
+    luma = float(mean @ LUMA)
+    gains = luma / np.maximum(mean, 1e-6)
+    k = white / ((1.0 + fill) * direct / np.pi * luma)
     out = [(kind, np.asarray(c, np.float64) * gains, intensity * k, v)
            for kind, c, intensity, v in lights]
     return out, tuple(ambient * gains * k)
