@@ -17,12 +17,11 @@ table.  The real images are a test set here: read the curve, do not tune on it.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import numpy as np
 
-from zebrajax import config
+from zebrajax import config, storage
 from zebrajax.evaluation import report
 from zebrajax.model import checkpoint as ckpt_lib
 
@@ -36,12 +35,14 @@ def _steps(workdir: str, obj_id: int) -> list[int]:
 
 
 def _point(cfg_path, arg, workdir, out, overrides, detections, step):
-    path = os.path.join(out, "results.json")
-    if not os.path.isfile(path):
-        cfg = config.load(cfg_path, overrides, arg)
-        report.run(cfg, workdir, detections, out_dir=out, checkpoint=step, progress=False)
-    with open(path) as f:
-        return json.load(f)
+    """One evaluation: its results.json where a finished run left one, else (absent, or
+    unreadable after a kill: a warning names it) evaluated anew."""
+    done = storage.read_json_result(os.path.join(out, "results.json"))
+    if done is not None:
+        return done
+    storage.sweep_temporaries(out)  # what a killed evaluation left half-written
+    cfg = config.load(cfg_path, overrides, arg)
+    return report.run(cfg, workdir, detections, out_dir=out, checkpoint=step, progress=False)
 
 
 def _row(v: dict) -> dict:
@@ -79,8 +80,7 @@ def plot(curve: dict, path: str) -> None:
         ax.legend(fontsize=8)
     fig.suptitle(curve.get("title", ""), fontsize=10)
     fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=110)
+    storage.write_figure(path, fig, dpi=110)
 
 
 def main():
@@ -116,9 +116,7 @@ def main():
                   f"{_fmt(rows[-1]['synth']['add_s'], True)} %, real "
                   f"{_fmt(rows[-1]['real']['add_s'], True)} %", flush=True)
         curve["objects"][str(obj)] = rows
-    os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, "curve.json"), "w") as f:
-        json.dump(curve, f, indent=1)
+    storage.write_json(os.path.join(out, "curve.json"), curve)
     print("| obj | step | set | instances | ADD(-S) % | AR_MSSD | AR_MSPD | mask IoU "
           "| bit err 1-3 | bit err all |")
     print("|---|---|---|---|---|---|---|---|---|---|")

@@ -17,20 +17,21 @@ network's, not the geometry's.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
-from zebrajax import config
+from zebrajax import config, storage
 from zebrajax.evaluation import report
 
 
 def _point(cfg_path, arg, out, overrides, detections):
-    path = os.path.join(out, "results.json")
-    if not os.path.isfile(path):
-        cfg = config.load(cfg_path, overrides, arg)
-        report.run(cfg, "", detections, codes_from_labels=True, out_dir=out, progress=False)
-    with open(path) as f:
-        return json.load(f)
+    """One evaluation: its results.json where a finished run left one, else (absent, or
+    unreadable after a kill: a warning names it) evaluated anew."""
+    done = storage.read_json_result(os.path.join(out, "results.json"))
+    if done is not None:
+        return done
+    storage.sweep_temporaries(out)
+    cfg = config.load(cfg_path, overrides, arg)
+    return report.run(cfg, "", detections, codes_from_labels=True, out_dir=out, progress=False)
 
 
 def main():
@@ -68,10 +69,9 @@ def main():
         cell = lambda v: (f"{v['instances']} / {100 * v['add_s_recall']:.1f} / "  # noqa: E731
                           f"{v['ar_mssd']:.3f} / {v['ar_mspd']:.3f}")
         print(f"| {obj} | {size} | {bits} | {cell(s)} | {cell(r)} |")
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "ceiling.json"), "w") as f:
-        json.dump([{"obj": o, "input_size": sz, "bits": b, "synth": s, "real": r}
-                   for o, sz, b, s, r in rows], f, indent=1)
+    storage.write_json(os.path.join(args.out, "ceiling.json"),
+                       [{"obj": o, "input_size": sz, "bits": b, "synth": s, "real": r}
+                        for o, sz, b, s, r in rows])
 
 
 if __name__ == "__main__":

@@ -296,10 +296,21 @@ def test_cli_round_trip_of_a_published_style_checkpoint(twin, tmp_path):
     import torch
 
     net, sd, x, (mask_t, codes_t) = twin
-    opt = torch.optim.Adam(net.parameters(), lr=2e-4)
+    # as zebrapose/train.py saves: Adam's state after a step, and best_score an np.mean(...)
+    # (a numpy.float64 in the pickle, which torch.load(weights_only=True) refuses)
+    opt = torch.optim.Adam(net.parameters(), lr=0.0)  # a step that leaves the weights as they are
+    g = torch.Generator().manual_seed(0)
+    for p in net.parameters():
+        p.grad = torch.randn(p.shape, generator=g)
+    opt.step()
+    opt.zero_grad()
+    best = np.mean([0.81, 0.85])
+    assert type(best) is np.float64
     src = tmp_path / "lmo_obj_5.pth"
     torch.save({"model_state_dict": net.state_dict(), "optimizer_state_dict": opt.state_dict(),
-                "iteration_step": 380000, "best_score": 0.83}, src)
+                "iteration_step": 380000, "best_score": best}, src)
+    with pytest.raises(Exception, match="numpy"):
+        torch.load(src, weights_only=True)
     codes = tmp_path / "codes.npz"
     encoding.save(tiny_encoding(16), codes)
     out = tmp_path / "obj_000005"
@@ -309,7 +320,7 @@ def test_cli_round_trip_of_a_published_style_checkpoint(twin, tmp_path):
     assert pred.obj_id == 5 and pred.input_bgr and pred.crop_method == "crop_resize"
     assert pred.checkpoint["step"] == 380000
     info = json.loads((out / convert.CONVERTED_FILE).read_text())
-    assert info["checkpoint_fields"]["best_score"] == 0.83 and info["step"] == 380000
+    assert info["checkpoint_fields"]["best_score"] == float(best) and info["step"] == 380000
     mask, code_logits = pred.raw_outputs(x.transpose(0, 2, 3, 1))
     e_mask, e_codes = rel_err(mask, mask_t), rel_err(code_logits, codes_t)
     print(f"CLI round trip, relative error: mask {e_mask:.2e}, codes {e_codes:.2e}")

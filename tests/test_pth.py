@@ -557,3 +557,200 @@ def test_corrupt_and_truncated_files_name_the_file(tmp_path):
         with pytest.raises(pth.PthError) as e:
             pth.load(path)
         _names_the_file(e, path, *words)
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoints as the official trainer writes them, and hostile files (issue 45).
+# --------------------------------------------------------------------------------------------
+
+# numpy scalars of every kind a checkpoint may hold (best_score = np.mean(...) is a float64)
+_SCALARS = {"f2": np.float16(1.5), "f4": np.float32(0.25), "f8": np.mean([0.1, 0.2]),
+            "i1": np.int8(-3), "i2": np.int16(-300), "i4": np.int32(7), "i8": np.int64(2**40),
+            "u1": np.uint8(200), "u2": np.uint16(60000), "u4": np.uint32(4_000_000_000),
+            "u8": np.uint64(2**63 + 5), "b1": np.bool_(True), "b0": np.bool_(False)}
+
+
+@pytest.mark.parametrize("protocol", [2, 4])
+def test_numpy_scalars_load_as_numpy_numbers(tmp_path, protocol):
+    path = _write_zip(tmp_path / "scalars.pth", pickle.dumps(_SCALARS, protocol=protocol))
+    got = pth.load(path)
+    for k, v in _SCALARS.items():
+        assert type(got[k]) is type(v) and got[k] == v, (k, got[k], v)
+
+
+def test_numpy_scalars_big_endian_and_old_module_name(tmp_path):
+    dt = pickle.dumps(np.dtype(">f8"), protocol=2)  # dtype with byte order '>'
+    data = _call("_codecs", "encode", _str(np.float64(0.625).byteswap().tobytes().decode(
+        "latin-1")), _str("latin1"))
+    body = _global("numpy.core.multiarray", "scalar") + b"(" + dt[2:-1] + data + b"tR"
+    path = _write_zip(tmp_path / "be.pth", b"\x80\x02" + body + b".")
+    got = pth.load(path)
+    assert type(got) is np.float64 and got == 0.625
+
+
+@pytest.mark.parametrize("case", ["object_dtype", "short_bytes", "bool_two", "bad_state",
+                                  "array", "twice"])
+def test_other_numpy_pickles_are_refused(tmp_path, case):
+    f8 = pickle.dumps(np.dtype("f8"), protocol=2)[2:-1]  # numpy.dtype('f8') and its BUILD
+    enc = lambda raw: _call("_codecs", "encode", _str(raw.decode("latin-1")), _str("latin1"))  # noqa: E731
+    scalar = lambda dt, raw: (_global("numpy._core.multiarray", "scalar") + b"(" + dt + enc(raw)  # noqa: E731
+                              + b"tR")
+    body = {
+        "object_dtype": _call("numpy", "dtype", _str("O8"), b"\x89", b"\x88"),
+        "short_bytes": scalar(f8, b"\0" * 4),
+        "bool_two": scalar(pickle.dumps(np.dtype("?"), protocol=2)[2:-1], b"\x02"),
+        "bad_state": _call("numpy", "dtype", _str("f8"), b"\x89", b"\x88")
+                     + _tuple(_int(3), _str("<"), b"N", b"N", b"N", _int(-1), _int(-1),
+                              _int(1)) + b"b",
+        "array": pickle.dumps(np.zeros(3), protocol=2)[2:-1],
+        "twice": f8 + _tuple(_int(3), _str("<"), b"N", b"N", b"N", _int(-1), _int(-1), _int(0))
+                 + b"b",
+    }[case]
+    why = {"object_dtype": "number's dtype", "short_bytes": "4 bytes, not 8",
+           "bool_two": "neither 0 nor 1", "bad_state": "dtype state", "array": "refused",
+           "twice": "twice"}[case]
+    path = _write_zip(tmp_path / f"{case}.pth", b"\x80\x02" + body + b".")
+    with pytest.raises(pth.PthError) as e:
+        pth.load(path)
+    _names_the_file(e, path, why)
+
+
+def _load_in_child(path) -> tuple[int, str, int]:
+    """pth.load(path) in a fresh Python: (exit status, its last stderr line, peak RSS bytes)."""
+    import subprocess
+
+    code = ("import resource, sys\n"
+            "from zebrajax.model import pth\n"
+            "try:\n"
+            "    pth.load(sys.argv[1])\n"
+            "except pth.PthError as e:\n"
+            "    print('PthError:', e, file=sys.stderr)\n"
+            "    rc = 3\n"
+            "else:\n"
+            "    rc = 0\n"
+            "print('maxrss', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+            "sys.exit(rc)\n")
+    r = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True,
+                       timeout=120)
+    lines = r.stderr.strip().splitlines()
+    rss = int(lines[-1].split()[1]) * 1024 if lines and lines[-1].startswith("maxrss") else -1
+    error = next((ln for ln in lines if ln.startswith("PthError")), lines[-1] if lines else "")
+    return r.returncode, error, rss
+
+
+def _refused_in_child(path, *words):
+    rc, error, rss = _load_in_child(path)
+    assert rc == 3, (rc, error)  # a PthError, not a signal (-11) or another exception (1)
+    assert str(path) in error and all(w in error for w in words), error
+    assert 0 < rss < 2**30, rss  # peak memory under 1 GiB
+    return error
+
+
+def _build_state(**fields) -> bytes:
+    """A BUILD opcode setting ``fields`` (ints or int tuples) on the object on the stack."""
+    items = b"".join(_str(k) + (_tuple(*map(_int, v)) if isinstance(v, tuple) else _int(v))
+                     for k, v in fields.items())
+    return b"}(" + items + b"ub"
+
+
+def test_build_cannot_change_a_tensor_s_geometry(tmp_path):
+    # the tensor is built with a checked geometry, then BUILD would set stride (-100000,):
+    # as_strided then read outside the buffer (SIGSEGV)
+    evil = _tensor("0", 4, 0, (4,), (1,)) + _build_state(stride=(-100000,))
+    path = _write_zip(tmp_path / "stride.pth", _dict_pickle(w=evil),
+                      {"0": np.arange(4, dtype=np.float32).tobytes()})
+    _refused_in_child(path, "not a readable")
+
+
+def test_build_cannot_change_a_storage_reference(tmp_path):
+    pid = _tuple(_str("storage"), _global("torch", "FloatStorage"), _str("0"), _str("cpu"),
+                 _int(4)) + b"Q" + _build_state(numel=10**9, total=10**9)
+    t = _call("torch._utils", "_rebuild_tensor_v2", pid, _int(0), _tuple(_int(4)),
+              _tuple(_int(1)), b"\x89", _call("collections", "OrderedDict"))
+    path = _write_zip(tmp_path / "storage.pth", _dict_pickle(w=t),
+                      {"0": np.arange(4, dtype=np.float32).tobytes()})
+    _refused_in_child(path, "not a readable")
+
+
+def test_build_on_an_ordered_dict_keeps_only_torch_s_metadata(tmp_path):
+    md = (_call("collections", "OrderedDict") + b"}" + _str("_metadata")
+          + _call("collections", "OrderedDict") + b"sb")
+    ok = _write_zip(tmp_path / "md.pth", b"\x80\x02" + md + b".")
+    got = pth.load(ok)
+    assert type(got) is collections.OrderedDict and not hasattr(got, "_metadata")
+    bad = _write_zip(tmp_path / "attr.pth", b"\x80\x02" + _call("collections", "OrderedDict")
+                     + _build_state(evil=1) + b".")
+    with pytest.raises(pth.PthError) as e:
+        pth.load(bad)
+    _names_the_file(e, bad)
+
+
+def test_a_broadcast_view_past_the_copy_budget_is_refused(tmp_path):
+    # torch.zeros(1).expand(100000, 100000): 4 bytes of storage, a 37 GiB copy
+    t = _tensor("0", 1, 0, (100000, 100000), (0, 0))
+    path = _write_zip(tmp_path / "expand.pth", _dict_pickle(w=t), {"0": b"\0" * 4})
+    _refused_in_child(path, "copy", "budget")
+    # a small broadcast is read, as torch.load reads it; the budget can be set
+    small = _write_zip(tmp_path / "small.pth", _dict_pickle(w=_tensor("0", 1, 0, (3, 5), (0, 0))),
+                       {"0": np.float32(2.0).tobytes()})
+    np.testing.assert_array_equal(pth.load(small)["w"], np.full((3, 5), 2.0, np.float32))
+    with pytest.raises(pth.PthError, match="budget 59"):
+        pth.load(small, copy_budget=59)
+    assert pth.load(small, copy_budget=60)["w"].shape == (3, 5)
+
+
+def test_a_huge_element_count_is_refused_before_any_allocation(tmp_path):
+    t = _tensor("0", 1, 0, (2**31 - 1, 2**31 - 1, 2**31 - 1), (0, 0, 0))
+    path = _write_zip(tmp_path / "count.pth", _dict_pickle(w=t), {"0": b"\0" * 4})
+    _refused_in_child(path, "budget")
+
+
+def test_compressed_records_are_refused_before_they_are_read(tmp_path):
+    # a deflate bomb: a 1-element storage whose record inflates to 256 MiB (2.6 MB on disk)
+    path = tmp_path / "bomb.pth"
+    pkl = _dict_pickle(w=_tensor("0", 4, 0, (4,), (1,)))
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as z:
+        z.writestr("archive/data.pkl", pkl)
+        info = zipfile.ZipInfo("archive/data/0")
+        info.compress_type = zipfile.ZIP_DEFLATED
+        with z.open(info, "w", force_zip64=True) as f:
+            for _ in range(16):
+                f.write(bytes(2**24))
+    _refused_in_child(path, "archive/data/0 is compressed")
+    # a compressed record of the right size is refused too: torch.save never writes one
+    small = tmp_path / "deflated.pth"
+    with zipfile.ZipFile(small, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("archive/data.pkl", pkl, compress_type=zipfile.ZIP_STORED)
+        z.writestr("archive/data/0", np.arange(4, dtype=np.float32).tobytes())
+    with pytest.raises(pth.PthError) as e:
+        pth.load(small)
+    _names_the_file(e, small, "compressed")
+
+
+def test_a_record_longer_than_its_storage_is_refused(tmp_path):
+    path = _write_zip(tmp_path / "long.pth", _dict_pickle(w=_tensor("0", 4, 0, (4,), (1,))),
+                      {"0": b"\0" * 64})
+    with pytest.raises(pth.PthError) as e:
+        pth.load(path)
+    _names_the_file(e, path, "64 bytes", "16")
+
+
+def test_torch_saved_hostile_files_are_refused(tmp_path):
+    """The same cases as torch.save writes them."""
+    torch = _torch()
+    expand = tmp_path / "expand_torch.pth"
+    torch.save({"w": torch.zeros(1).expand(100000, 100000)}, expand)
+    _refused_in_child(expand, "budget")
+
+    class Strided:
+        def __init__(self, storage):
+            self.storage = storage
+
+        def __reduce__(self):
+            return (torch._utils._rebuild_tensor_v2,
+                    (self.storage, 0, (4,), (1,), False, collections.OrderedDict()),
+                    {"stride": (-100000,)})
+
+    stride = tmp_path / "stride_torch.pth"
+    torch.save({"w": Strided(torch.zeros(4).untyped_storage())}, stride)
+    _refused_in_child(stride, "not a readable")

@@ -88,6 +88,7 @@ def test_errors(dataset, tmp_path):
     with pytest.raises(FileNotFoundError, match="python -m zebrajax.encode"):
         labels_lib.run(str(dataset), "train_pbr", codes_dir=str(tmp_path / "none"),
                           progress=False)
+    labels_lib.run(str(dataset), "train_pbr", progress=False)  # labels of the default codes
     other = tmp_path / "codes6"
     folder.encode_folder(folder.find_models(str(dataset / "models")), str(other), bits=6,
                          seed=5, progress=False)
@@ -119,3 +120,33 @@ def test_real_lmo_labels(lmo_root, tmp_path):
                 assert abs(int((codes >= 0).sum()) - int(full.sum())) <= 0.05 * full.sum() + 20
                 n += 1
     assert n == 10
+
+
+def test_a_finished_split_takes_no_lock(dataset):
+    """What is missing is checked before the lock: a second evaluation of a finished split does
+    not collide with a writer that holds the labels folder; a split with work to do does."""
+    import subprocess
+    import sys
+
+    from zebrajax import storage
+
+    labels_lib.run(str(dataset), "train_pbr", progress=False)
+    out = dataset / "train_pbr_codes"
+    hold = ("import sys, time; from zebrajax import storage\n"
+            "with storage.folder_lock(sys.argv[1], 'holder'):\n"
+            "    print('held', flush=True); time.sleep(60)\n")
+    holder = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        stats = labels_lib.run(str(dataset), "train_pbr", progress=False)
+        assert stats["files"] == 0 and stats["skipped"] == stats["images"]
+        victim = _code_files(dataset)[0]
+        victim.unlink()
+        with pytest.raises(storage.FolderLocked, match="holder"):
+            labels_lib.run(str(dataset), "train_pbr", progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert labels_lib.run(str(dataset), "train_pbr", progress=False)["files"] >= 1
+    assert victim.exists()

@@ -5,6 +5,7 @@ import json
 import os
 import pathlib
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -13,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from zebrajax import sweep
+from zebrajax import storage, sweep
 from zebrajax.evaluation import report
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -50,7 +51,7 @@ def _lines(p):
 
 
 @pytest.mark.slow
-def test_sweep_trains_points_evaluates_and_collects(tmp_path):
+def test_sweep_trains_points_evaluates_and_collects(tmp_path, capsys):
     cfg_path = _write_sweep(tmp_path)
     wd = tmp_path / "sw"
     assert sweep.main([cfg_path, "--workdir", str(wd)]) == 0
@@ -94,6 +95,25 @@ def test_sweep_trains_points_evaluates_and_collects(tmp_path):
     assert os.path.getmtime(wd / "radix-4" / "eval" / "magsac_bits4" / "results.json") == stamp
     assert (wd / "radix-4" / "eval" / "gc_ransac_bits8" / "results.json").is_file()
     assert {r["solver"] for r in csv_rows(wd / "results.csv")} == {"ransac_epnp", "gc_ransac"}
+    # A results.json that a kill left truncated is redone with a warning naming it (not taken as
+    # done), and the temporary a killed writer left beside it is swept
+    victim = wd / "radix-4" / "eval" / "magsac_bits4" / "results.json"
+    want = json.loads(victim.read_text())
+    victim.write_text(victim.read_text()[:100])
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True).stdout)
+    host = socket.gethostname().replace(".", "_")
+    stale = victim.parent / f".results.json.{host}.{dead}.x1y2{storage.TMP_SUFFIX}"
+    stale.write_text("half")
+    capsys.readouterr()
+    assert sweep.main([cfg_path, "--workdir", str(wd), "--solvers", "ransac_epnp,magsac",
+                       "--bits-used", "4,8"]) == 0
+    err = capsys.readouterr().err
+    assert str(victim) in err and "redoing" in err
+    again = json.loads(victim.read_text())["mean"]
+    for k in ("add_s_recall", "auc_add_s", "instances"):
+        assert again[k] == pytest.approx(want["mean"][k]), k
+    assert not stale.exists()
     # A different sweep in the same workdir is refused.
     other = _write_sweep(tmp_path, steps2=5, name="other.py")
     assert sweep.main([other, "--workdir", str(wd)]) == 2

@@ -14,8 +14,10 @@ resume: ``tests/test_train.py::test_sigkill_and_resume_equals_uninterrupted``.)
 
 import errno
 import hashlib
+import os
 import pathlib
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -216,3 +218,103 @@ def test_a_checkpoint_that_does_not_fit_keeps_the_previous_and_the_rerun_resumes
     assert int(b.step) == 6 and da == db
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def _dead_pid() -> int:
+    return int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True).stdout)
+
+
+def test_temporaries_are_unique_hidden_and_beside_the_target(tmp_path, monkeypatch):
+    seen = []
+    real = storage._write_file
+
+    def spy(path, data):
+        seen.append(path)
+        real(path, data)
+
+    monkeypatch.setattr(storage, "_write_file", spy)
+    target = tmp_path / "sub" / "results.json"
+    for i in range(3):
+        storage.write_json(str(target), {"i": i})
+    assert len(set(seen)) == 3  # a new temporary each time: two writers never share one
+    for p in seen:
+        name = pathlib.Path(p).name
+        assert pathlib.Path(p).parent == target.parent and name.startswith(".results.json.")
+        assert name.endswith(storage.TMP_SUFFIX) and f".{os.getpid()}." in name
+    assert sorted(p.name for p in target.parent.iterdir()) == ["results.json"]
+    assert storage.json.loads(target.read_text()) == {"i": 2}
+
+
+def test_a_writer_killed_mid_write_leaves_the_old_file_and_its_temporary_is_swept(tmp_path):
+    target = tmp_path / "out" / "results.json"
+    storage.write_json(str(target), {"old": True})
+    code = ("import sys, time\n"
+            "from zebrajax import storage\n"
+            "def slow(path, data):\n"
+            "    with open(path, 'wb') as f:\n"
+            "        f.write(data[:len(data) // 2]); f.flush()\n"
+            "        print('half', flush=True); time.sleep(60)\n"
+            "storage._write_file = slow\n"
+            "storage.write_json(sys.argv[1], {'new': list(range(1000))})\n")
+    victim = subprocess.Popen([sys.executable, "-c", code, str(target)], stdout=subprocess.PIPE,
+                              text=True)
+    assert victim.stdout.readline().strip() == "half"
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    left = [p for p in target.parent.iterdir() if p.name != "results.json"]
+    assert len(left) == 1 and left[0].name.endswith(storage.TMP_SUFFIX)  # the half file
+    assert storage.json.loads(target.read_text()) == {"old": True}  # whole, the old one
+    # a live writer's temporary is kept, a dead one's removed
+    host = socket.gethostname().replace(".", "_")
+    live = target.parent / f".other.json.{host}.{os.getpid()}.abcd{storage.TMP_SUFFIX}"
+    live.write_text("being written")
+    dead = target.parent / f".x.json.{host}.{_dead_pid()}.efgh{storage.TMP_SUFFIX}"
+    dead.write_text("left by a kill")
+    removed = storage.sweep_temporaries(str(tmp_path))
+    assert sorted(pathlib.Path(p).name for p in removed) == sorted([left[0].name, dead.name])
+    assert live.exists() and not dead.exists() and not left[0].exists()
+
+
+def test_taking_over_a_dead_holder_s_lock_sweeps_its_temporaries(tmp_path, capsys):
+    p = _holder(tmp_path)
+    host = socket.gethostname().replace(".", "_")
+    half = tmp_path / "scene" / f".gt.json.{host}.{p.pid}.zz{storage.TMP_SUFFIX}"
+    half.parent.mkdir()
+    half.write_text("{")
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    with storage.folder_lock(str(tmp_path), "next"):
+        assert not half.exists()
+    assert "taking over" in capsys.readouterr().err
+
+
+def test_read_json_result_redoes_an_unreadable_file(tmp_path, capsys):
+    path = tmp_path / "results.json"
+    assert storage.read_json_result(str(path)) is None  # absent: to do, no warning
+    assert capsys.readouterr().err == ""
+    storage.write_json(str(path), {"mean": {"add_s_recall": 0.5}})
+    assert storage.read_json_result(str(path)) == {"mean": {"add_s_recall": 0.5}}
+    for broken in ('{"mean": {"add_s', ""):  # killed mid-write by an old writer; a full disk
+        path.write_text(broken)
+        assert storage.read_json_result(str(path)) is None
+        err = capsys.readouterr().err
+        assert str(path) in err and "redoing" in err and fits(err.strip(), path)
+
+
+def test_write_figure_is_atomic(tmp_path, monkeypatch):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(2, 2), dpi=50)
+    ax.plot([0, 1], [1, 0])
+    path = tmp_path / "plot.png"
+    storage.write_figure(str(path), fig)
+    import cv2
+    assert cv2.imread(str(path)).shape == (100, 100, 3)
+    monkeypatch.setattr(storage, "_write_file", _FailAfter(0))
+    with pytest.raises(storage.DiskFull):
+        storage.write_figure(str(tmp_path / "other.png"), fig)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plot.png"]
+    plt.close(fig)

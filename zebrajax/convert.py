@@ -45,13 +45,13 @@ import hashlib
 import json
 import os
 import re
-import shutil
 import sys
 
 import jax
 import jax.numpy as jnp
 
 from zebrajax import config as config_lib
+from zebrajax import storage
 from zebrajax.model import checkpoint, network
 from zebrajax.model.backbone import read_state_dict
 from zebrajax.model.official import variables_from_state_dict
@@ -117,12 +117,14 @@ def write_workdir(out: str, variables, cfg, step: int = 0, codes: str | None = N
     if enc is not None:
         dst = os.path.join(out, checkpoint.ENCODING_FILE)
         if codes.lower().endswith(".npz"):
-            shutil.copyfile(codes, dst)  # byte-identical, as training workdirs keep it
+            with open(codes, "rb") as f:  # byte-identical, as training workdirs keep it
+                storage.write_bytes(dst, f.read())
         else:
             encoding_lib.save(enc, dst)
-    with open(os.path.join(out, CONVERTED_FILE), "w") as f:
-        json.dump(dict(provenance or {}, step=int(step), codes=os.path.abspath(codes) if codes
-                       else None, input_bgr=bool(cfg.input_bgr)), f, indent=1)
+    storage.write_json(os.path.join(out, CONVERTED_FILE),
+                       dict(provenance or {}, step=int(step),
+                            codes=os.path.abspath(codes) if codes else None,
+                            input_bgr=bool(cfg.input_bgr)))
     return out
 
 

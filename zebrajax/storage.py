@@ -7,10 +7,14 @@
   by a killed process is free to take: the file still names the dead holder (a clean exit
   empties it), and the new writer takes it over with a warning.  Re-entrant within a process
   (train locks its workdir, then the synthesis it runs locks the dataset folder, ...).
-- :func:`write_bytes`, :func:`write_text`, :func:`write_json`, :func:`write_image`: a file
-  appears whole or not at all (written to ``.tmp``, flushed, renamed); a write that fails for
-  lack of space removes its partial file and raises :class:`DiskFull`, which names the folder,
-  the bytes the write needed and the bytes free, and says that the same command resumes.
+- :func:`write_bytes`, :func:`write_text`, :func:`write_json`, :func:`write_image`,
+  :func:`write_figure`: a file appears whole or not at all (written to a unique temporary
+  beside it, fsynced, renamed, the folder fsynced); a write that fails removes its temporary,
+  and one that fails for lack of space raises :class:`DiskFull`, which names the folder, the
+  bytes the write needed and the bytes free, and says that the same command resumes.  A
+  temporary left by a killed writer is removed by :func:`sweep_temporaries` at the next start.
+- :func:`read_json_result`: a resumable result (``results.json``) that a kill or a full disk
+  left unreadable is named in a warning and redone, not taken as done.
 - :func:`disk_full_guard`: the same translation around writes done by others (Orbax).
 
 Readers (evaluate, predict) take no lock: every file they read is renamed into place whole.
@@ -25,6 +29,7 @@ import json
 import os
 import socket
 import sys
+import tempfile
 import time
 
 import cv2
@@ -133,6 +138,7 @@ def folder_lock(folder: str, command: str):
     if previous:
         print(f"warning: taking over the lock of {folder} left by {_describe(previous)}, "
               "which is no longer running", file=sys.stderr)
+        sweep_temporaries(folder)  # what that writer left half-written
     f.seek(0)
     f.truncate()
     f.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "command": command,
@@ -176,20 +182,81 @@ def _write_file(path: str, data: bytes) -> None:
         os.fsync(f.fileno())
 
 
+TMP_SUFFIX = ".zjtmp"  # a temporary is ".{name}.{host}.{pid}.{random}.zjtmp" beside its target
+
+
+def _temporary(path: str) -> tuple[int, str]:
+    """A new temporary file beside ``path`` (``mkstemp``: unique, so two writers of one path
+    never share one), named after this host and process so that :func:`sweep_temporaries`
+    knows whether its writer is alive."""
+    folder, name = os.path.split(os.path.abspath(path))
+    host = socket.gethostname().replace(".", "_")
+    return tempfile.mkstemp(prefix=f".{name}.{host}.{os.getpid()}.", suffix=TMP_SUFFIX,
+                            dir=folder)
+
+
+def fsync_folder(folder: str) -> None:
+    """Make a rename in ``folder`` durable (a rename is not, until its folder is synced)."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError as e:  # some file systems cannot sync a folder; the file itself was synced
+        if e.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+            raise
+    finally:
+        os.close(fd)
+
+
 def write_bytes(path: str, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically; a full disk raises :class:`DiskFull`."""
+    """Write ``data`` to ``path`` atomically and durably: a unique temporary beside it (removed
+    on any failure), written, fsynced, renamed over ``path``, the folder fsynced.  A full disk
+    raises :class:`DiskFull`."""
     folder = os.path.dirname(os.path.abspath(path))
-    root, ext = os.path.splitext(path)
-    tmp = f"{root}.tmp{ext}"
     with disk_full_guard(folder, len(data), os.path.basename(path)):
         os.makedirs(folder, exist_ok=True)
+        fd, tmp = _temporary(path)
         try:
+            os.close(fd)
             _write_file(tmp, data)
+            os.replace(tmp, path)
         except BaseException:
             with contextlib.suppress(OSError):
                 os.remove(tmp)
             raise
-        os.replace(tmp, path)
+        fsync_folder(folder)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def sweep_temporaries(folder: str) -> list[str]:
+    """Remove the temporaries (:data:`TMP_SUFFIX`) under ``folder`` whose writer, a process of
+    this host, is no longer running (a SIGKILL leaves its temporary behind); a live writer's
+    are kept.  Returns the removed paths.  Called where a writer starts: :func:`folder_lock`
+    and the resumable result folders."""
+    host = socket.gethostname().replace(".", "_")
+    removed = []
+    if not os.path.isdir(folder):
+        return removed
+    for root, _, files in os.walk(folder):
+        for name in files:
+            if not (name.startswith(".") and name.endswith(TMP_SUFFIX)):
+                continue
+            parts = name[:-len(TMP_SUFFIX)].rsplit(".", 3)  # .{name}, host, pid, random
+            if len(parts) != 4 or parts[1] != host or not parts[2].isdigit():
+                continue
+            if int(parts[2]) != os.getpid() and not _alive(int(parts[2])):
+                with contextlib.suppress(OSError):
+                    os.remove(os.path.join(root, name))
+                    removed.append(os.path.join(root, name))
+    return removed
 
 
 def write_text(path: str, text: str) -> None:
@@ -207,3 +274,28 @@ def write_image(path: str, img: np.ndarray, params=()) -> None:
         raise ValueError(f"cannot encode an image of shape {img.shape}, dtype {img.dtype} for "
                          f"{path}")
     write_bytes(path, buf.tobytes())
+
+
+def write_figure(path: str, fig, **savefig_kw) -> None:
+    """A matplotlib figure saved atomically (rendered in memory, then :func:`write_bytes`)."""
+    import io
+
+    buf = io.BytesIO()
+    fmt = os.path.splitext(path)[1].lstrip(".") or "png"
+    fig.savefig(buf, format=fmt, **savefig_kw)
+    write_bytes(path, buf.getvalue())
+
+
+def read_json_result(path: str):
+    """A resumable step's ``results.json``: its content, or None where it is absent or cannot
+    be read (truncated by a kill, empty after a full disk): then a warning names the file and
+    the step is to be redone."""
+    if not os.path.isfile(path):
+        return None
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError) as e:
+        print(f"warning: {path} is unreadable ({type(e).__name__}, a kill or a full disk "
+              "mid-write?); redoing that step", file=sys.stderr)
+        return None

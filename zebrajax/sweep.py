@@ -199,11 +199,9 @@ def _run(path, workdir, points, spec, seeds, solvers, bits_used, detections, tra
         for solver in solvers:
             for b in _bits_list(cfg, bits_used):
                 out = os.path.join(pdir, "eval", f"{solver}_bits{b}")
-                res_path = os.path.join(out, "results.json")
-                if os.path.isfile(res_path):
-                    with open(res_path) as f:
-                        res = json.load(f)
-                else:
+                res = storage.read_json_result(os.path.join(out, "results.json"))
+                if res is None:  # absent, or left unreadable by a kill: (re)done
+                    storage.sweep_temporaries(out)
                     res = report.run(cfg, pdir, detections, solver,
                                      ignore_bits=int(cfg.net.bits) - b,
                                      out_dir=out, progress=progress,
@@ -383,17 +381,16 @@ def _per_bit_table(result: dict) -> list[str]:
 
 
 def write_results(workdir: str, result: dict) -> None:
-    with open(os.path.join(workdir, "results.md"), "w") as f:
-        f.write(tables(result))
+    """The sweep's tables, CSV, JSON and plots, each written whole (:mod:`zebrajax.storage`)."""
+    storage.write_text(os.path.join(workdir, "results.md"), tables(result))
     keys = ("point", "seed", "solver", "bits_used", "bits", "radix", "add_s_recall", "auc_add_s",
             "auc_add_s_or_add", "instances", "overrides")
-    with open(os.path.join(workdir, "results.csv"), "w") as f:
-        f.write(",".join(keys) + "\n")
-        for r in result["rows"]:
-            vals = [f"{r[k]:.4f}" if isinstance(r[k], float) else str(r[k]) for k in keys[:-1]]
-            f.write(",".join(vals) + ",\"" + r["overrides"].replace('"', '""') + "\"\n")
-    with open(os.path.join(workdir, "results.json"), "w") as f:
-        json.dump(result, f, indent=1)
+    lines = [",".join(keys) + "\n"]
+    for r in result["rows"]:
+        vals = [f"{r[k]:.4f}" if isinstance(r[k], float) else str(r[k]) for k in keys[:-1]]
+        lines.append(",".join(vals) + ",\"" + r["overrides"].replace('"', '""') + "\"\n")
+    storage.write_text(os.path.join(workdir, "results.csv"), "".join(lines))
+    storage.write_json(os.path.join(workdir, "results.json"), result)
     _plots(workdir, result)
 
 
@@ -428,7 +425,7 @@ def _plots(workdir: str, result: dict) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(workdir, "bits_used.png"))
+    storage.write_figure(os.path.join(workdir, "bits_used.png"), fig)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
     for p, v in result["per_bit_error"].items():
@@ -440,7 +437,7 @@ def _plots(workdir: str, result: dict) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(workdir, "bit_errors.png"))
+    storage.write_figure(os.path.join(workdir, "bit_errors.png"), fig)
     plt.close(fig)
     _points_plot(plt, workdir, result)
 
@@ -483,7 +480,7 @@ def _points_plot(plt, workdir: str, result: dict) -> None:
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(workdir, "points.png"))
+    storage.write_figure(os.path.join(workdir, "points.png"), fig)
     plt.close(fig)
 
 

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import os
 
 import cv2
 import numpy as np
 
+from zebrajax import storage
 from zebrajax.evaluation import metrics
 
 
@@ -56,6 +56,6 @@ def histogram_picture(rates: np.ndarray, title: str = "per-bit error rate") -> n
 
 
 def write_png(path: str, rgb: np.ndarray) -> None:
-    os.makedirs(os.path.dirname(path), exist_ok=True)
+    """An RGB (or grey) picture written whole (``storage.write_image``: a failure raises)."""
     img = rgb[:, :, ::-1] if rgb.ndim == 3 else rgb
-    cv2.imwrite(path, img)
+    storage.write_image(path, np.ascontiguousarray(img))

@@ -24,14 +24,13 @@ maps, the encodings of ``--codes-from-labels``) goes under the output folder.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import sys
 
 import numpy as np
 
-from zebrajax import config
+from zebrajax import config, storage
 from zebrajax.evaluation import pictures, scoring
 from zebrajax.formats import detections, results
 from zebrajax.evaluation import targets as targets_lib
@@ -117,8 +116,8 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
         rows += r["bop_rows"]
         image_times += r["image_times"]
         items += r["items"]
-        with open(os.path.join(out_dir, f"instances_obj{int(obj_id):06d}.json"), "w") as f:
-            json.dump(r["instances"], f, indent=1)
+        storage.write_json(os.path.join(out_dir, f"instances_obj{int(obj_id):06d}.json"),
+                           r["instances"])
     keys = ("add_s_recall", "auc_add_s", "auc_add_s_or_add", "ar_mssd", "ar_mspd")
     mean = {k: float(np.nanmean([v[k] for v in per_obj.values()])) for k in keys}
     mean["instances"] = int(sum(v["instances"] for v in per_obj.values()))
@@ -162,24 +161,24 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
               "symmetric_obj_ids": sorted(int(o) for o, v in per_obj.items() if v["symmetric"]),
               "symmetric_list": add_s_label,
               "mean": mean, "objects": per_obj}
-    with open(os.path.join(out_dir, "results.json"), "w") as f:
-        json.dump(result, f, indent=1)
-    with open(os.path.join(out_dir, "results.csv"), "w") as f:
-        f.write("obj_id,instances," + ",".join(keys) + ",failed\n")
-        for o, v in per_obj.items():
-            f.write(f"{o},{v['instances']}," + ",".join(f"{v[k]:.4f}" for k in keys)
-                    + f",{v['failed']}\n")
-        f.write("mean_over_objects," + str(mean["instances"]) + ","
-                + ",".join(f"{mean[k]:.4f}" for k in keys) + ",\n")
-        b19 = mean["bop19"]
-        f.write(f"pooled_{b19['pooling']},{b19['targets']},,,,{b19['ar_mssd']:.4f},"
-                f"{b19['ar_mspd']:.4f},\n")
+    lines = ["obj_id,instances," + ",".join(keys) + ",failed\n"]
+    for o, v in per_obj.items():
+        lines.append(f"{o},{v['instances']}," + ",".join(f"{v[k]:.4f}" for k in keys)
+                     + f",{v['failed']}\n")
+    lines.append("mean_over_objects," + str(mean["instances"]) + ","
+                 + ",".join(f"{mean[k]:.4f}" for k in keys) + ",\n")
+    b19 = mean["bop19"]
+    lines.append(f"pooled_{b19['pooling']},{b19['targets']},,,,{b19['ar_mssd']:.4f},"
+                 f"{b19['ar_mspd']:.4f},\n")
+    storage.write_text(os.path.join(out_dir, "results.csv"), "".join(lines))
     results.write_bop_csv(os.path.join(out_dir, f"{METHOD}_{cfg.dataset}-{split}.csv"),
                           scoring.per_image_times(rows, image_times))
     rates = [v["per_bit_error"] for v in per_obj.values() if v["per_bit_error"]]
     if rates:
         pictures.write_png(os.path.join(out_dir, "pictures", "per_bit_error.png"),
-                   pictures.histogram_picture(np.mean(np.array(rates), 0)))
+                           pictures.histogram_picture(np.mean(np.array(rates), 0)))
+    # results.json last: a resumed curve or sweep takes an evaluation with it as done
+    storage.write_json(os.path.join(out_dir, "results.json"), result)
     return result
 
 

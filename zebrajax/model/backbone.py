@@ -85,7 +85,9 @@ def _read_torch(path: str):
     for wrapper in WRAPPER_KEYS:
         if wrapper in obj and isinstance(obj[wrapper], dict):
             # A training checkpoint: keep its scalar fields (iteration_step, best_score, ...).
-            meta = {k: v for k, v in obj.items() if isinstance(v, (int, float, str, bool))}
+            # (best_score is a numpy.float64 in the official trainer's files: a Python number)
+            meta = {k: v.item() if isinstance(v, np.generic) else v for k, v in obj.items()
+                    if isinstance(v, (int, float, str, bool, np.number, np.bool_))}
             meta["wrapper_key"] = wrapper
             meta["other_keys"] = sorted(k for k in obj if k != wrapper)
             obj = obj[wrapper]

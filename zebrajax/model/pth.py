@@ -101,6 +101,9 @@ class _StorageRef:
 
     __hash__ = None
 
+    def __setstate__(self, state):  # pickle's BUILD would write into the frozen __dict__
+        raise TypeError("a pickle tried to set the state of a storage")
+
 
 @dataclasses.dataclass(eq=False)
 class _Tensor:
@@ -113,6 +116,19 @@ class _Tensor:
     stride: tuple
 
     __hash__ = None
+
+    def __setstate__(self, state):  # pickle's BUILD would overwrite the checked geometry
+        raise TypeError("a pickle tried to set the state of a tensor")
+
+
+class _OrderedDict(collections.OrderedDict):
+    """``collections.OrderedDict`` as the unpickler makes it: the one state a PyTorch state
+    dict carries (``{"_metadata": ...}``, the modules' versions) is dropped, any other refused
+    (BUILD would set attributes on the dict).  Given back as a plain ``OrderedDict``."""
+
+    def __setstate__(self, state):
+        if not (isinstance(state, dict) and set(state) <= {"_metadata"}):
+            raise TypeError("a pickle tried to set the state of an OrderedDict")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,6 +167,65 @@ def _rebuild_from_type(func, new_type, args, _state):
     if func not in (_TENSOR, _PARAMETER) or not isinstance(new_type, _Marker):
         raise TypeError("_rebuild_from_type_v2 of something other than a tensor")
     return func(*args)
+
+
+# numpy.dtype's pickled codes -> the dtypes whose scalars a checkpoint may hold (best_score is an
+# np.mean(...), a numpy.float64).  Nothing else of numpy's pickling is read.
+SCALAR_DTYPES = types.MappingProxyType({
+    "f2": np.float16, "f4": np.float32, "f8": np.float64,
+    "i1": np.int8, "i2": np.int16, "i4": np.int32, "i8": np.int64,
+    "u1": np.uint8, "u2": np.uint16, "u4": np.uint32, "u8": np.uint64, "b1": np.bool_,
+})
+_DTYPE_STATE_TAIL = (None, None, None, -1, -1, 0)  # numpy's state of a plain dtype (version 3)
+
+
+class _DType:
+    """What ``numpy.dtype(code, align, copy)`` gives the unpickler: a code of
+    :data:`SCALAR_DTYPES` and, after the one BUILD numpy's pickle applies, its byte order."""
+
+    __slots__ = ("code", "order")
+
+    def __init__(self, code: str):
+        object.__setattr__(self, "code", code)
+        object.__setattr__(self, "order", None)
+
+    def __setattr__(self, name, value):
+        raise TypeError("a pickle tried to set an attribute of a dtype")
+
+    def __setstate__(self, state):
+        if self.order is not None:
+            raise TypeError("a pickle set the state of a dtype twice")
+        if not (isinstance(state, tuple) and len(state) == 8 and state[0] == 3
+                and state[1] in ("<", ">", "|", "=") and state[2:] == _DTYPE_STATE_TAIL):
+            raise TypeError(f"unexpected numpy dtype state {_clip(repr(state), 40)}")
+        object.__setattr__(self, "order", state[1])
+
+    def numpy(self) -> np.dtype:
+        dt = np.dtype(SCALAR_DTYPES[self.code])
+        order = self.order or "="
+        return dt.newbyteorder(order) if order in "<>" and dt.itemsize > 1 else dt
+
+
+def _make_dtype(code, align=False, copy=True):
+    """``numpy.dtype(code, align, copy)`` for the codes of :data:`SCALAR_DTYPES` only."""
+    if not (isinstance(code, str) and code in SCALAR_DTYPES and isinstance(align, bool)
+            and isinstance(copy, bool)):
+        raise TypeError(f"numpy.dtype({_clip(repr(code), 20)}) is not a number's dtype")
+    return _DType(code)
+
+
+def _rebuild_scalar(dtype, data):
+    """``numpy._core.multiarray.scalar(dtype, bytes)``: a NumPy number, its bytes checked
+    against the dtype's size (a bool must be 0 or 1)."""
+    if not isinstance(dtype, _DType) or dtype.order is None:
+        raise TypeError("a numpy scalar without a number's dtype")
+    dt = dtype.numpy()
+    if not isinstance(data, bytes) or len(data) != dt.itemsize:
+        raise TypeError(f"a numpy {dt.name} scalar of {len(data) if isinstance(data, bytes) else '?'}"
+                        f" bytes, not {dt.itemsize}")
+    if dt.kind == "b" and data not in (b"\x00", b"\x01"):
+        raise TypeError("a numpy bool scalar that is neither 0 nor 1")
+    return np.frombuffer(data, dt)[0].astype(dt.newbyteorder("="))[()]
 
 
 def _ints(values) -> bool:
@@ -195,7 +270,10 @@ ALLOWED = types.MappingProxyType({  # "module.name" -> what the unpickler gets f
     "torch.Tensor": _Marker("torch.Tensor"),
     "torch.nn.parameter.Parameter": _Marker("torch.nn.parameter.Parameter"),
     "torch.Size": tuple,
-    "collections.OrderedDict": collections.OrderedDict,
+    "collections.OrderedDict": _OrderedDict,
+    "numpy.dtype": _Sealed(_make_dtype),
+    "numpy._core.multiarray.scalar": _Sealed(_rebuild_scalar),  # numpy >= 2
+    "numpy.core.multiarray.scalar": _Sealed(_rebuild_scalar),  # numpy < 2
     "builtins.set": set,
     "builtins.complex": complex,
     "_codecs.encode": _Sealed(_encode),
@@ -284,17 +362,38 @@ def _elements(raw: bytes, dtype: np.dtype, numel: int, byteorder: str) -> np.nda
     return data.view(dtype)
 
 
+def _geometry(t: _Tensor) -> int:
+    """The number of elements of tensor ``t`` after checking its geometry where it is used
+    (whatever built it): integer, non-negative offset, sizes and strides, its first and last
+    elements inside its storage.  TypeError / ValueError otherwise."""
+    ref = t.storage
+    if not (isinstance(ref, _StorageRef) and isinstance(t.size, tuple)
+            and isinstance(t.stride, tuple) and len(t.size) == len(t.stride)
+            and _ints(t.size) and _ints(t.stride) and _ints((t.offset,))):
+        raise TypeError(f"bad tensor geometry size={_clip(repr(t.size), 30)} "
+                        f"stride={_clip(repr(t.stride), 30)} offset={_clip(repr(t.offset), 12)}")
+    numel = int(np.prod(t.size, dtype=object)) if t.size else 1
+    if numel == 0:
+        return 0
+    last = t.offset + sum((n - 1) * st for n, st in zip(t.size, t.stride))
+    if t.offset >= ref.numel or last >= ref.numel:
+        raise ValueError(f"a tensor of size {_clip(repr(t.size), 30)}, stride "
+                         f"{_clip(repr(t.stride), 30)} at offset {t.offset} runs past its storage "
+                         f"of {ref.numel} elements")
+    return numel
+
+
 def _build(t: _Tensor, storage: np.ndarray) -> np.ndarray:
     """The values of tensor ``t`` (a C-contiguous copy) from the elements of its storage."""
+    numel = _geometry(t)
     base = storage[t.storage.offset:t.storage.offset + t.storage.numel]
-    if 0 in t.size:
+    if numel == 0:
         return np.zeros(t.size, base.dtype)
-    last = t.offset + sum((n - 1) * s for n, s in zip(t.size, t.stride))
-    if last >= len(base):
-        raise ValueError(f"a tensor of size {t.size}, stride {t.stride} at offset {t.offset} "
-                         f"runs past its storage of {len(base)} elements")
+    if len(base) < t.storage.numel:
+        raise ValueError(f"storage {_clip(t.storage.key, 20)} holds {len(base)} elements, not "
+                         f"{t.storage.numel}")
     view = np.lib.stride_tricks.as_strided(
-        base[t.offset:], t.size, tuple(s * base.itemsize for s in t.stride), writeable=False)
+        base[t.offset:], t.size, tuple(st * base.itemsize for st in t.stride), writeable=False)
     return np.array(view, order="C")
 
 
@@ -312,8 +411,9 @@ def _walk(obj, leaf):
         elif isinstance(o, list):
             out = memo[id(o)] = []
             out.extend(walk(v) for v in o)
-        elif isinstance(o, dict):
-            out = memo[id(o)] = type(o)()
+        elif isinstance(o, dict):  # an _OrderedDict is given back as a plain OrderedDict
+            out = memo[id(o)] = (collections.OrderedDict()
+                                 if isinstance(o, collections.OrderedDict) else {})
             for k, v in o.items():
                 out[k] = walk(v)
         elif isinstance(o, tuple):
@@ -344,10 +444,43 @@ def _storages(path: str, obj) -> dict[str, _StorageRef]:
     return out
 
 
-def _materialize(path: str, obj, fetch):
+COPY_FACTOR = 4  # default copy budget: the file's storage bytes times this ...
+COPY_FLOOR = 64 * 2**20  # ... and at least this many bytes
+
+
+def _copy_bytes(o) -> int:
+    if isinstance(o, _Tensor):
+        return _geometry(o) * o.storage.dtype.itemsize
+    return o.numel * o.dtype.itemsize
+
+
+def _materialize(path: str, obj, fetch, copy_budget: int | None = None):
     """``obj`` with its tensors (and any bare storage, as a 1-D array) built from the
-    storages ``fetch(ref)`` reads: once per storage, however many tensors view it."""
-    arrays = {key: fetch(ref) for key, ref in _storages(path, obj).items()}
+    storages ``fetch(ref)`` reads: once per storage, however many tensors view it.  Every
+    tensor's geometry is checked, and the copies together may take at most ``copy_budget``
+    bytes (default: :data:`COPY_FACTOR` x the storages' bytes, at least :data:`COPY_FLOOR`), so
+    a small storage viewed as a huge broadcast tensor (``expand``) is refused before any memory
+    is taken."""
+    refs = _storages(path, obj)
+    total = 0
+
+    def count(o):
+        nonlocal total
+        try:
+            total += _copy_bytes(o)
+        except (TypeError, ValueError) as e:
+            raise PthError(_message(path, str(e))) from None
+        return o
+
+    _walk(obj, count)
+    storage_bytes = sum(r.total * r.dtype.itemsize for r in refs.values())
+    budget = (max(COPY_FACTOR * storage_bytes, COPY_FLOOR) if copy_budget is None
+              else int(copy_budget))
+    if total > budget:
+        raise PthError(_message(path, f"its tensors would copy {total:,} bytes out of "
+                                      f"{storage_bytes:,} bytes of storage (budget {budget:,}; "
+                                      "pth.load(..., copy_budget=N) to allow more)"))
+    arrays = {key: fetch(ref) for key, ref in refs.items()}
 
     def leaf(o):
         if isinstance(o, _Tensor):
@@ -362,7 +495,7 @@ def _materialize(path: str, obj, fetch):
 # --------------------------------------------------------------------------------------------
 
 
-def _load_zip(path: str, zf: zipfile.ZipFile):
+def _load_zip(path: str, zf: zipfile.ZipFile, copy_budget: int | None = None):
     names = zf.namelist()
     if not names:
         raise PthError(_message(path, "is an empty zip archive, not a torch.save file"))
@@ -380,23 +513,44 @@ def _load_zip(path: str, zf: zipfile.ZipFile):
         byteorder = zf.read(f"{archive}/byteorder").decode("ascii", "replace").strip()
         if byteorder not in ("little", "big"):
             raise PthError(_message(path, f"unknown byteorder record {_clip(byteorder, 20)!r}"))
+    _stored(path, zf.getinfo(f"{archive}/data.pkl"))
     obj = _unpickle(io.BytesIO(zf.read(f"{archive}/data.pkl")), path, "data.pkl")
+    refs = _storages(path, obj)
+    for ref in refs.values():  # every record checked before any is read
+        name = f"{archive}/data/{ref.key}"
+        if name not in present:
+            if ref.total == 0:
+                continue
+            raise PthError(_message(path, f"has no storage record {_clip(name)}"))
+        info = zf.getinfo(name)
+        _stored(path, info)
+        if info.file_size != ref.total * ref.dtype.itemsize:
+            raise PthError(_message(path, f"{_clip(name, 40)} holds {info.file_size} bytes, not "
+                                          f"the {ref.total * ref.dtype.itemsize} of its {ref.total}"
+                                          f" {ref.dtype.name} elements"))
 
     def fetch(ref: _StorageRef) -> np.ndarray:
         name = f"{archive}/data/{ref.key}"
         if name not in present:
-            if ref.total == 0:
-                return np.zeros(0, ref.dtype)
-            raise PthError(_message(path, f"has no storage record {_clip(name)}"))
+            return np.zeros(0, ref.dtype)
         try:
             return _elements(zf.read(name), ref.dtype, ref.total, byteorder)
         except ValueError as e:
             raise PthError(_message(path, f"{_clip(name, 40)} holds {e}")) from None
 
-    return _materialize(path, obj, fetch)
+    return _materialize(path, obj, fetch, copy_budget)
 
 
-def _load_legacy(path: str, f):
+def _stored(path: str, info: zipfile.ZipInfo) -> None:
+    """torch.save stores its records uncompressed: a compressed one (a deflate bomb can inflate
+    a few kB to GBs) is refused before it is read."""
+    if info.compress_type != zipfile.ZIP_STORED:
+        raise PthError(_message(path, f"{_clip(info.filename, 40)} is compressed (method "
+                                      f"{info.compress_type}); torch.save stores every record "
+                                      "uncompressed"))
+
+
+def _load_legacy(path: str, f, copy_budget: int | None = None):
     size = os.fstat(f.fileno()).st_size
     if _unpickle(f, path, "the header") != LEGACY_MAGIC:
         raise PthError(_message(path, "is not a PyTorch file (no zip archive, no legacy magic "
@@ -423,10 +577,11 @@ def _load_legacy(path: str, f):
                                           f"should hold {ref.total} elements"))
         raw[key] = f.read(nbytes)
     return _materialize(path, obj,
-                        lambda ref: _elements(raw[ref.key], ref.dtype, ref.total, "little"))
+                        lambda ref: _elements(raw[ref.key], ref.dtype, ref.total, "little"),
+                        copy_budget)
 
 
-def load(path: str | os.PathLike):
+def load(path: str | os.PathLike, copy_budget: int | None = None):
     """The object that ``torch.save`` wrote to ``path``, tensors as NumPy arrays.
 
     Reads the zip format and the legacy format (see the module docstring) with an unpickler
@@ -454,13 +609,14 @@ def load(path: str | os.PathLike):
                     raise PthError(_message(path, f"is a truncated or corrupt zip archive ({e})")
                                    ) from None
                 with zf:
-                    return _load_zip(path, zf)
+                    return _load_zip(path, zf, copy_budget)
             if head[:1] == b"\x80":  # a binary pickle: the legacy format
-                return _load_legacy(path, f)
+                return _load_legacy(path, f, copy_budget)
         except PthError:
             raise
-        except (zipfile.BadZipFile, zlib.error, ValueError, EOFError, RecursionError,
-                NotImplementedError, RuntimeError) as e:
+        except MemoryError:
+            raise PthError(_message(path, "needs more memory than this machine has")) from None
+        except Exception as e:  # anything a crafted file provokes is one PthError naming it
             raise PthError(_message(path, f"is corrupt ({type(e).__name__}: {e})")) from None
     if _is_tar(path):
         raise PthError(_message(path, "is in PyTorch's old tar format; re-save a trusted copy "

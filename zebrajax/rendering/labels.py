@@ -233,9 +233,10 @@ def plan(dataset_root: str, split: str, codes_dir: str, out_dir: str, objects=No
     return tasks, encodings
 
 
-def _check_manifest(out_dir: str, encodings: dict[int, str], symmetry_aware: bool = False) -> None:
-    """Record the encodings used; refuse to mix labels of different encodings, or
-    symmetry-aware labels with plain ones."""
+def _check_manifest(out_dir: str, encodings: dict[int, str], symmetry_aware: bool = False,
+                    write: bool = True) -> bool:
+    """Record the encodings used (``write``); refuse to mix labels of different encodings, or
+    symmetry-aware labels with plain ones.  Returns whether the record lacks any of them."""
     path = os.path.join(out_dir, "encodings.json")
     current = {}
     for obj_id, p in sorted(encodings.items()):
@@ -256,9 +257,15 @@ def _check_manifest(out_dir: str, encodings: dict[int, str], symmetry_aware: boo
                 raise ValueError(
                     f"{path}: labels of obj {k} were rendered with symmetry_aware="
                     f"{not symmetry_aware}; delete {out_dir} or use another --out")
-    previous.update(current)
-    os.makedirs(out_dir, exist_ok=True)
-    storage.write_json(path, previous, indent=2)
+    merged = {**previous, **current}
+    if write and merged != previous:
+        os.makedirs(out_dir, exist_ok=True)
+        storage.write_json(path, merged, indent=2)
+    return merged != previous
+
+
+def _missing(tasks: list[ImageTask]) -> list[ImageTask]:
+    return [t for t in tasks if not all(os.path.exists(p) for p in _outputs(t))]
 
 
 def run(dataset_root: str, split: str, codes_dir: str | None = None, out_dir: str | None = None,
@@ -272,6 +279,11 @@ def run(dataset_root: str, split: str, codes_dir: str | None = None, out_dir: st
                                       f"{split}_codes" + ("_sym" if symmetry_aware else ""))
     tasks, encodings = plan(dataset_root, split, codes_dir, out_dir, objects, scenes,
                             symmetry_aware, masks_dir)
+    # What is missing, checked before the lock: a split with nothing to write takes no lock, so
+    # evaluations of one finished split never collide.
+    if not _missing(tasks) and not _check_manifest(out_dir, encodings, symmetry_aware,
+                                                   write=False):
+        return {"images": len(tasks), "skipped": len(tasks), "files": 0}
     with storage.folder_lock(out_dir, f"render_labels {split}"):  # one writer per folder
         return _render(tasks, encodings, out_dir, dataset_root, split, workers, backend,
                        progress, symmetry_aware)
@@ -280,7 +292,7 @@ def run(dataset_root: str, split: str, codes_dir: str | None = None, out_dir: st
 def _render(tasks, encodings, out_dir, dataset_root, split, workers, backend, progress,
             symmetry_aware) -> dict:
     _check_manifest(out_dir, encodings, symmetry_aware)
-    todo = [t for t in tasks if not all(os.path.exists(p) for p in _outputs(t))]
+    todo = _missing(tasks)  # again under the lock: another writer may have done some
     stats = {"images": len(tasks), "skipped": len(tasks) - len(todo), "files": 0}
     init = (os.path.join(dataset_root, "models"), encodings, backend)
     bar = tqdm(total=len(todo), desc=f"labels {split}", unit="img", disable=not progress,

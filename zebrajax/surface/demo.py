@@ -10,7 +10,6 @@ and the tests; :func:`write_models` writes them as a BOP ``models/`` folder.
 
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
@@ -137,6 +136,5 @@ def write_models(out_dir: str | os.PathLike, obj_ids=(1, 2, 3)) -> list[str]:
             "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]),
             "size_z": float(hi[2] - lo[2]),
         }
-    with open(os.path.join(out_dir, "models_info.json"), "w") as f:
-        json.dump(info, f, indent=2)
+    storage.write_json(os.path.join(out_dir, "models_info.json"), info, indent=2)
     return paths
