@@ -39,7 +39,6 @@ import pickle
 import tarfile
 import types
 import zipfile
-import zlib
 
 import ml_dtypes
 import numpy as np
@@ -221,8 +220,8 @@ def _rebuild_scalar(dtype, data):
         raise TypeError("a numpy scalar without a number's dtype")
     dt = dtype.numpy()
     if not isinstance(data, bytes) or len(data) != dt.itemsize:
-        raise TypeError(f"a numpy {dt.name} scalar of {len(data) if isinstance(data, bytes) else '?'}"
-                        f" bytes, not {dt.itemsize}")
+        n = len(data) if isinstance(data, bytes) else "?"
+        raise TypeError(f"a numpy {dt.name} scalar of {n} bytes, not {dt.itemsize}")
     if dt.kind == "b" and data not in (b"\x00", b"\x01"):
         raise TypeError("a numpy bool scalar that is neither 0 nor 1")
     return np.frombuffer(data, dt)[0].astype(dt.newbyteorder("="))[()]
