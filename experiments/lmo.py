@@ -1,7 +1,8 @@
 """LM-O, the paper's configuration (ZebraPose, CVPR 2022, Table 3: 76.9 % mean ADD(-S)).
 
     python -m zebrajax.train experiments/lmo.py --workdir runs/lmo dataset_root=/data/bop/lmo
-    python -m zebrajax.train experiments/lmo.py --config-arg bop ...   # BOP-challenge variant
+    python -m zebrajax.train experiments/lmo.py --config-arg bop --workdir runs/lmo_bop \\
+        dataset_root=/data/bop/lmo   # the BOP-challenge variant
 
 One network per object (8 objects, 380k steps each, batch 32 = 8 train_real + 24 train_pbr,
 Adam 2e-4 fixed, 256 -> 128, 16-bit codes, histogram-weighted BCE with s = 3, c = 0.51).

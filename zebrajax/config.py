@@ -398,7 +398,7 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
         raise ValueError(f"train_background_p must lie in [0, 1], got {p_bg}")
     if p_bg > 0 and not cfg.get("train_backgrounds", ""):
         raise ValueError(f"train_background_p={p_bg} needs train_backgrounds (a folder of "
-                         "photos, or 'skimage')")
+                         "photos, 'skimage' or 'ufoai')")
     data_seed(cfg)
 
 

@@ -39,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--images-per-scene", type=int, default=1000)
     p.add_argument("--rgb-format", choices=["jpg", "png"], default="jpg")
     p.add_argument("--backgrounds", default="",
-                   help="folder of background images, or 'skimage' (its sample photos); "
+                   help="folder of background images, 'skimage' (its sample photos) or "
+                        "'ufoai' (Debian's ufoai-textures); "
                         "default: procedural backgrounds only")
     p.add_argument("--views", choices=["sphere", "upper", "table"], default="sphere",
                    help="uniform rotations, views from the upper hemisphere (objects upright), "

@@ -166,7 +166,7 @@ class TrainTransform(grain.transforms.RandomMap):
             background_photos = photos_lib.Photos(list(background_photos or ()))
         if background_p > 0 and not len(background_photos):
             raise ValueError(f"background_p={background_p} needs background photos "
-                             "(train_backgrounds: a folder of photos, or 'skimage')")
+                             "(train_backgrounds: a folder of photos, 'skimage' or 'ufoai')")
         # photos (paths or arrays) that replace everything outside the object's visible mask
         # with probability background_p, before the colour augmentation (GDRNPP's BG05)
         self.background_photos = background_photos
