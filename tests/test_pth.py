@@ -633,8 +633,8 @@ def _load_in_child(path) -> tuple[int, str, int]:
     r = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True,
                        timeout=120)
     lines = r.stderr.strip().splitlines()
-    rss = int(lines[-1].split()[1]) * 1024 if lines and lines[-1].startswith("maxrss") else -1
-    error = next((ln for ln in lines if ln.startswith("PthError")), lines[-1] if lines else "")
+    rss = next((int(ln.split()[1]) * 1024 for ln in lines if ln.startswith("maxrss ")), -1)
+    error = next((ln for ln in lines if ln.startswith("PthError")), r.stderr[-500:])
     return r.returncode, error, rss
 
 
@@ -642,7 +642,7 @@ def _refused_in_child(path, *words):
     rc, error, rss = _load_in_child(path)
     assert rc == 3, (rc, error)  # a PthError, not a signal (-11) or another exception (1)
     assert str(path) in error and all(w in error for w in words), error
-    assert 0 < rss < 2**30, rss  # peak memory under 1 GiB
+    assert 0 < rss < 2**30, (rss, error)  # peak memory under 1 GiB
     return error
 
 

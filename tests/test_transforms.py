@@ -509,7 +509,7 @@ def test_eval_transform_is_the_padded_box():
 def test_list_photos_recursive_sorted_and_errors(tmp_path):
     import cv2
 
-    from zebrajax.data import photos
+    from zebrajax.formats import photos
 
     (tmp_path / "b").mkdir()
     for rel in ("b/2.jpg", "a.png", "b/1.PNG"):
@@ -528,6 +528,7 @@ def test_replace_background_keeps_the_mask_and_fills_the_rest(tmp_path):
     import cv2
 
     from zebrajax.data import photos
+    from zebrajax.formats.photos import Photos
 
     img = _photo_like(h=40, w=60)
     keep = np.zeros((40, 60), bool)
@@ -535,12 +536,12 @@ def test_replace_background_keeps_the_mask_and_fills_the_rest(tmp_path):
     colour = (7, 200, 9)
     path = str(tmp_path / "flat.png")
     cv2.imwrite(path, np.full((50, 70, 3), colour[::-1], np.uint8))  # BGR on disk
-    out = photos.replace_background(img, keep, np.random.default_rng(0), photos.Photos([path]))
+    out = photos.replace_background(img, keep, np.random.default_rng(0), Photos([path]))
     np.testing.assert_array_equal(out[keep], img[keep])
     assert (out[~keep] == colour).all()
     # a photo window: every output pixel is a pixel of the (resized) photo's colours
     ramp = np.tile(np.arange(256, dtype=np.uint8)[None, :, None], (8, 1, 3))
-    out = photos.replace_background(img, keep, np.random.default_rng(1), photos.Photos([ramp]))
+    out = photos.replace_background(img, keep, np.random.default_rng(1), Photos([ramp]))
     assert out[~keep].std() > 1  # not one flat colour: a window of the (5-10x scaled) ramp
 
 
@@ -571,7 +572,7 @@ def test_ufoai_photos_from_an_archive(tmp_path):
 
     import cv2
 
-    from zebrajax.data import photos
+    from zebrajax.formats import photos
 
     rng = np.random.default_rng(0)
     textured = (rng.random((160, 200, 3)) * 255).astype(np.uint8)

@@ -28,6 +28,8 @@ OBJECTS_PER_NETWORK = ("one", "all")  # the values of objects_per_network
 ADD_S_OBJECTS = ("paper", "models_info")  # the values of add_s_objects
 OBJECT_SAMPLING = ("balanced", "proportional")  # the values of object_sampling
 LOADERS = ("decode", "records")  # the values of loader
+# the values of color_augmentation: ZebraPose's imgaug sequence, GDRNPP's (zebrajax.data.augment)
+COLOR_AUGMENTATIONS = ("official", "strong")
 
 
 def base() -> ml_collections.ConfigDict:
@@ -385,8 +387,6 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
                          f"{cfg.object_sampling!r}")
     if cfg.get("loader", "decode") not in LOADERS:
         raise ValueError(f"loader must be one of {LOADERS}, got {cfg.loader!r}")
-    from zebrajax.data.augment import COLOR_AUGMENTATIONS
-
     kind = cfg.get("color_augmentation", "official")
     if kind not in COLOR_AUGMENTATIONS:
         raise ValueError(f"color_augmentation must be one of {COLOR_AUGMENTATIONS}, got {kind!r}")

@@ -386,8 +386,6 @@ STRONG_STEPS = (
     (_S.grayscale[0], lambda im, r, f: grayscale(im, r.uniform(*_S.grayscale[1:]))),
 )
 
-COLOR_AUGMENTATIONS = ("official", "strong")
-
 
 def strong_augment(img_rgb_uint8: np.ndarray, rng: np.random.Generator,
                    p: float = STRONG_COLOR.p_all,

@@ -11,8 +11,10 @@ import grain
 import numpy as np
 
 from zebrajax import config
+from zebrajax.config import COLOR_AUGMENTATIONS
 from zebrajax.data import photos as photos_lib
-from zebrajax.data.augment import COLOR_AUGMENTATIONS, color_augment, strong_augment
+from zebrajax.data.augment import color_augment, strong_augment
+from zebrajax.formats import photos as photo_sources
 from zebrajax.data.crops import (check_method, crop_affines, pad_box, warp_image, warp_labels,
                                   zoom_in_box)
 
@@ -162,8 +164,8 @@ class TrainTransform(grain.transforms.RandomMap):
         self.color_kind = color_kind  # "official" (p color_p) or "strong" (GDRNPP's, p 0.8)
         if not 0.0 <= background_p <= 1.0:
             raise ValueError(f"background_p must lie in [0, 1], got {background_p}")
-        if not isinstance(background_photos, photos_lib.Photos):
-            background_photos = photos_lib.Photos(list(background_photos or ()))
+        if not isinstance(background_photos, photo_sources.Photos):
+            background_photos = photo_sources.Photos(list(background_photos or ()))
         if background_p > 0 and not len(background_photos):
             raise ValueError(f"background_p={background_p} needs background photos "
                              "(train_backgrounds: a folder of photos, 'skimage' or 'ufoai')")
@@ -183,7 +185,7 @@ class TrainTransform(grain.transforms.RandomMap):
                   color_kind=cfg.get("color_augmentation", "official"),
                   background_p=float(cfg.get("train_background_p", 0.0)))
         if kw["background_p"] > 0:  # listed only where used
-            kw["background_photos"] = photos_lib.photo_source(cfg.get("train_backgrounds", ""))
+            kw["background_photos"] = photo_sources.photo_source(cfg.get("train_backgrounds", ""))
         return cls(**{**kw, **changes})
 
     @classmethod

@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from zebrajax.data import photos
+from zebrajax.formats import photos
 from zebrajax.rendering.renderer import DISPLAY_GAMMA
 
 
@@ -61,31 +61,22 @@ def procedural_background(rng: np.random.Generator, h: int, w: int) -> np.ndarra
     return (np.clip(img, 0, 1) * 255).astype(np.uint8)
 
 
-SKIMAGE_BACKGROUNDS = "skimage"  # background_dir value: scikit-image's sample photos
+SKIMAGE_BACKGROUNDS = photos.SKIMAGE  # background_dir value: scikit-image's sample photos
 
 
 def natural_images(background_dir: str) -> list[np.ndarray]:
     """Natural background images: none for "" (procedural backgrounds only), scikit-image's
     sample photos for ``"skimage"`` (an error where it is not installed), the photographic
     textures of Debian's ufoai-textures for ``"ufoai"``, else every image under the folder
-    ``background_dir`` (:func:`zebrajax.data.photos.photo_source`); those larger than
+    ``background_dir`` (:func:`zebrajax.formats.photos.photo_source`); those larger than
     :data:`NATURAL_MAX_SIDE` px are scaled down.  Never a silent choice: the same config gives the
     same data on every machine."""
     if not background_dir:
         return []
     out = []
-    if background_dir == SKIMAGE_BACKGROUNDS:
-        try:
-            from skimage import data as skdata
-        except ImportError:
-            raise ImportError("backgrounds 'skimage' needs scikit-image (pip install "
-                              "scikit-image), or give a folder of images") from None
-        for name in ("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry",
-                     "hubble_deep_field"):
-            img = np.asarray(getattr(skdata, name)())
-            out.append(img[:, :, :3].astype(np.uint8))
-        return out
     source = photos.photo_source(background_dir)
+    if background_dir == SKIMAGE_BACKGROUNDS:
+        return list(source.items)  # small: kept as they are
     for i in range(len(source)):
         try:
             img = source.read(i)
