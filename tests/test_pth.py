@@ -619,7 +619,7 @@ def _load_in_child(path) -> tuple[int, str, int]:
     """pth.load(path) in a fresh Python: (exit status, its last stderr line, peak RSS bytes)."""
     import subprocess
 
-    code = ("import resource, sys\n"
+    code = ("import sys\n"
             "from zebrajax.model import pth\n"
             "try:\n"
             "    pth.load(sys.argv[1])\n"
@@ -628,7 +628,10 @@ def _load_in_child(path) -> tuple[int, str, int]:
             "    rc = 3\n"
             "else:\n"
             "    rc = 0\n"
-            "print('maxrss', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+            # VmHWM: this process's own peak (ru_maxrss would start at the parent's: Linux keeps
+            # it across fork and exec)
+            "hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
+            "print('maxrss', hwm[0], file=sys.stderr)\n"
             "sys.exit(rc)\n")
     r = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True,
                        timeout=120)

@@ -229,3 +229,44 @@ def test_light_colour_temperature_is_seen_in_its_own_colour(kelvin):
     want = photo.kelvin_rgb(kelvin)
     got = px.mean(0) / px.mean(0).max()
     np.testing.assert_allclose(got, want / want.max(), atol=0.03)
+
+
+def test_lights_reach_the_shader_in_an_order_set_by_their_values():
+    # pyrender keeps lights in sets (iteration by memory address): the order the shader sums
+    # them in, and so a pixel's last bit, followed allocation history (gl.py, fix 4)
+    from zebrajax.rendering.gl import load_pyrender
+
+    pr = load_pyrender()
+    specs = [(pr.PointLight, (1.0, 0.5, 0.2), 3e6, (0, -900, 100)),
+             (pr.PointLight, (0.2, 0.5, 1.0), 2e6, (400, -800, 0)),
+             (pr.DirectionalLight, (1.0, 1.0, 1.0), 2.0, (0, 0, 0)),
+             (pr.PointLight, (0.9, 0.9, 0.9), 1e6, (-300, -700, 50))]
+    orders = []
+    for perm in ([0, 1, 2, 3], [3, 2, 1, 0], [2, 0, 3, 1]):
+        scene = pr.Scene()
+        for i in perm:
+            cls, colour, intensity, pos = specs[i]
+            pose = np.eye(4)
+            pose[:3, 3] = pos
+            scene.add(cls(color=colour, intensity=intensity), pose=pose)
+        orders.append([(type(n.light).__name__, tuple(n.light.color)) for n in scene.light_nodes])
+    assert orders[0] == orders[1] == orders[2]
+
+
+def test_a_render_does_not_depend_on_the_renders_before_it():
+    from zebrajax.rendering import photo
+
+    m = demo.demo_mesh(1)
+    colours = np.tile(np.array([180, 120, 60], np.uint8), (m.num_vertices, 1))
+    Kc = np.array([[300.0, 0, 80], [0, 300.0, 60], [0, 0, 1]])
+    pose = [renderer.pose_matrix(np.eye(3), [0, 0, 600])]
+    lights = [("point", photo.kelvin_linear(t), 2e6 * (1 + i), d) for i, (t, d) in
+              enumerate([(2700, (0.3, 0.4, 1)), (6500, (-0.5, 0.2, 1)), (4000, (0.1, -0.6, 1))])]
+    lights.append(("directional", photo.kelvin_linear(5000), 1.3, (0.2, 0.3, 1)))
+    with renderer.Renderer(160, 120) as r:
+        r.add_color_model("o", m.vertices, m.faces, colours)
+        first, _ = r.render_rgb(["o"], pose, Kc, lights, (0.1, 0.1, 0.1))
+        for k in range(3):  # other scenes in between, the same lights in other orders
+            r.render_rgb(["o"], pose, Kc, lights[k:] + lights[:k], (0.2, 0.1, 0.1))
+            again, _ = r.render_rgb(["o"], pose, Kc, lights[::-1], (0.1, 0.1, 0.1))
+            np.testing.assert_array_equal(again, first)

@@ -10,6 +10,10 @@ is chosen before pyrender is first imported, and the known pyrender fixes live i
 2. numpy 2 removed ``np.infty``, which pyrender's bounds properties still use; the alias is added.
 3. pyrender's EGL ``delete_context`` calls ``eglTerminate`` on the display, which every context of
    the process shares: closing one renderer would kill all others.  Only the context is destroyed.
+4. ``Scene.light_nodes`` is a set, so the shader's lights (and the order it sums them in) follow
+   the nodes' memory addresses: the same scene rendered in another process, or after other
+   images, could differ in a pixel by one level.  The lights come sorted by value instead (kind,
+   pose, colour, intensity), so an image is a function of its scene alone.
 """
 
 from __future__ import annotations
@@ -38,6 +42,10 @@ def _patch_pyrender(pyrender) -> None:
 
         prr.glEnable = _gl_enable
         prr._zebrajax_no_multisample = True
+    scene_cls = pyrender.Scene
+    if not getattr(scene_cls, "_zebrajax_ordered_lights", False):
+        scene_cls.light_nodes = property(_light_nodes_by_value)
+        scene_cls._zebrajax_ordered_lights = True
     if os.environ.get("PYOPENGL_PLATFORM") == "egl":
         from pyrender.platforms import egl
 
@@ -56,6 +64,19 @@ def _patch_pyrender(pyrender) -> None:
 
             egl.EGLPlatform.delete_context = _delete_context
             egl.EGLPlatform._zebrajax_keep_display = True
+
+
+def _light_nodes_by_value(scene) -> list:
+    """The scene's light nodes in an order set by their values, not their addresses (fix 4)."""
+    nodes = scene.point_light_nodes | scene.spot_light_nodes | scene.directional_light_nodes
+
+    def key(n):
+        light = n.light
+        return (type(light).__name__, tuple(np.asarray(scene.get_pose(n), float).ravel()),
+                tuple(np.asarray(light.color, float).ravel()), float(light.intensity),
+                n.name or "")
+
+    return sorted(nodes, key=key)
 
 
 def load_pyrender(backend: str | None = None):
