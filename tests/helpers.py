@@ -1,5 +1,8 @@
 """Small synthetic BOP datasets shared by the test modules."""
 
+import importlib.util
+import pathlib
+
 import numpy as np
 
 from zebrajax.rendering import labels as labels_lib
@@ -27,3 +30,14 @@ def random_batch(batch: int, size: int, bits: int, seed: int = 0) -> dict:
             "mask": (rng.random((batch, s, s)) < 0.4).astype(np.float32),
             "full_mask": (rng.random((batch, s, s)) < 0.5).astype(np.float32),
             "codes": rng.integers(-1, 2**bits, (batch, s, s)).astype(np.int32)}
+
+
+BENCHMARKS = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def load_benchmark(name: str):
+    """``benchmarks/{name}.py`` as a module (the folder is not a package)."""
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

@@ -1,7 +1,6 @@
 """benchmarks/appearance_gap.py's statistics against independent computations, and one run on
 the shared real LM-O images (skipped where ../shared is absent)."""
 
-import importlib.util
 import json
 import pathlib
 import subprocess
@@ -11,6 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.helpers import load_benchmark
+
 _PATH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "appearance_gap.py"
 _REAL = (pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "lmo-6D_Pose-yufu-wang"
          / "lmo")
@@ -18,10 +19,7 @@ _REAL = (pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "lmo-
 
 @pytest.fixture(scope="module")
 def gap():
-    spec = importlib.util.spec_from_file_location("appearance_gap", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("appearance_gap")
 
 
 def test_bhattacharyya_equals_opencv_and_its_bounds(gap):

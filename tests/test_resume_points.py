@@ -3,7 +3,6 @@ finished point's results.json is read, an absent one is evaluated, and one that 
 disk left unreadable is evaluated again with a warning naming it (never taken as done), with a
 dead writer's temporary swept first."""
 
-import importlib.util
 import json
 import pathlib
 import socket
@@ -12,17 +11,13 @@ import sys
 
 import pytest
 
+from tests.helpers import load_benchmark
 from zebrajax import storage
 from zebrajax.evaluation import report
 
-_BENCH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
-
 
 def _module(name):
-    spec = importlib.util.spec_from_file_location(name, _BENCH / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark(name)
 
 
 def _fake_run(calls):
