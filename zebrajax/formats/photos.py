@@ -127,3 +127,15 @@ def photo_source(spec: str) -> Photos:
     if spec == UFOAI:
         return ufoai_photos()
     return Photos(list_photos(spec))
+
+
+def photo_crop(rng: np.random.Generator, photo: np.ndarray, h: int, w: int) -> np.ndarray:
+    """A random (h, w) window of ``photo`` scaled by 1-2x its cover size, mirrored half of the
+    time (as the synthesizer's backgrounds)."""
+    ih, iw = photo.shape[:2]
+    scale = max(h / ih, w / iw) * rng.uniform(1.0, 2.0)
+    sw, sh = max(w, int(np.ceil(iw * scale))), max(h, int(np.ceil(ih * scale)))
+    img = cv2.resize(np.ascontiguousarray(photo), (sw, sh), interpolation=cv2.INTER_LINEAR)
+    y0, x0 = int(rng.integers(0, sh - h + 1)), int(rng.integers(0, sw - w + 1))
+    out = img[y0:y0 + h, x0:x0 + w]
+    return np.ascontiguousarray(out[:, ::-1] if rng.random() < 0.5 else out)

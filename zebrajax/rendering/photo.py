@@ -97,16 +97,7 @@ NATURAL_MAX_SIDE = 800  # px: natural images are kept at most this large
 def random_background(rng, h, w, natural: list[np.ndarray]) -> np.ndarray:
     """A procedural background, or (half the time when available) a random crop of a natural one."""
     if natural and rng.random() < 0.5:
-        img = natural[int(rng.integers(len(natural)))]
-        ih, iw = img.shape[:2]
-        scale = max(h / ih, w / iw) * rng.uniform(1.0, 2.0)
-        img = cv2.resize(img, (int(np.ceil(iw * scale)), int(np.ceil(ih * scale))))
-        y0 = int(rng.integers(0, img.shape[0] - h + 1))
-        x0 = int(rng.integers(0, img.shape[1] - w + 1))
-        out = img[y0:y0 + h, x0:x0 + w]
-        if rng.random() < 0.5:
-            out = out[:, ::-1]
-        return np.ascontiguousarray(out)
+        return photos.photo_crop(rng, natural[int(rng.integers(len(natural)))], h, w)
     return procedural_background(rng, h, w)
 
 
