@@ -114,3 +114,37 @@ def test_a_collapsed_mask_restarts_from_another_initialisation(tmp_path, capfd, 
     assert (wd / "collapsed_0").is_dir()
     assert out[1]["step"] == 4 and (wd / "checkpoints" / "4").is_dir()
     assert attempts == [0, 1]  # attempt 1 folds its number into the initialisation key
+
+
+def test_which_config_changes_a_resume_refuses():
+    """zebrajax.training.resume without training: the saved config against changed ones, each
+    expected verdict written out here (result-changing fields refused by name, bookkeeping
+    fields free, num_steps free under a constant learning rate only, named fields allowed)."""
+    import json
+
+    from zebrajax.training import resume
+
+    base = ["num_steps=4"]
+    saved = json.loads(_cfg("/tmp/unused", base).to_json())  # as the checkpoint stores it
+    assert resume.check(saved, _cfg("/tmp/unused", base)) == {}
+    free = base + ["log_every=7", "checkpoint_every=3", "num_workers=2", "pnp.solver=magsac",
+                   "synthetic.workers=3", "net.conv_impl=xla"]
+    assert resume.changed_fields(saved, _cfg("/tmp/unused", free)) == {}
+    # num_steps under the constant schedule the tiny config uses: free
+    assert resume.changed_fields(saved, _cfg("/tmp/unused", ["num_steps=9"])) == {}
+    changed = resume.changed_fields(
+        saved, _cfg("/tmp/unused", base + ["optim.learning_rate=1e-3", "net.base_width=16"]))
+    assert changed == {"optim.learning_rate": (2e-4, 1e-3), "net.base_width": (8, 16)}
+    with pytest.raises(ValueError, match=r"\(net.base_width: 8 -> 16; optim.learning_rate: "
+                                         r"0.0002 -> 0.001\).*--allow-config-change "
+                                         r"net.base_width,optim.learning_rate$"):
+        resume.check(saved, _cfg("/tmp/unused", base + ["optim.learning_rate=1e-3",
+                                                        "net.base_width=16"]), where="run")
+    allowed = resume.check(saved, _cfg("/tmp/unused", base + ["optim.learning_rate=1e-3"]),
+                           allowed=("optim.learning_rate",))
+    assert allowed == {"optim.learning_rate": (2e-4, 1e-3)}
+    # under a cosine schedule the step count sets the learning rates: refused
+    cos = base + ["optim.schedule=cosine"]
+    saved_cos = json.loads(_cfg("/tmp/unused", cos).to_json())
+    with pytest.raises(ValueError, match="num_steps: 4 -> 9"):
+        resume.check(saved_cos, _cfg("/tmp/unused", cos[1:] + ["num_steps=9"]))

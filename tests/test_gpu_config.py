@@ -28,3 +28,19 @@ def test_the_gpu_recipe_takes_a_step(tmp_path):
     assert out[1]["step"] == 1 and out[1]["loss"] > 0
     rec = json.loads((tmp_path / "data" / "train_pbr" / "synthesis.json").read_text())
     assert rec["config"]["views"] == "table" and rec["config"]["distractors"] > 0
+
+
+def test_the_gpu_recipe_is_the_paper_network_on_lmo_real_scenes():
+    """Without a step: the paper's network and schedule (as the docstring states them) fed with
+    the table-top scenes of experiments/lmo_real.py, whose synthesizer it shares field by field
+    (all but the image counts and the rendering processes)."""
+    gpu = config.load(str(ROOT / "experiments" / "lmo_real_gpu.py"))
+    cpu = config.load(str(ROOT / "experiments" / "lmo_real.py"))
+    assert gpu.net.encoder == "resnet34" and gpu.input_size == 256 and gpu.net.bits == 16
+    assert gpu.net.base_width == 64 and tuple(gpu.net.blocks) == (3, 4, 6, 3)
+    assert tuple(gpu.split_batch) == (32,) and gpu.optim.learning_rate == 2e-4
+    assert gpu.loss.mask_loss == "bce" and gpu.synthetic.images == 20_000
+    assert tuple(gpu.objects) == tuple(cpu.objects) == (1, 5, 6, 8, 9, 10, 11, 12)
+    differ = {k for k in gpu.synthetic.keys() if gpu.synthetic[k] != cpu.synthetic[k]}
+    assert differ <= {"images", "test_images", "workers"}, differ
+    assert gpu.dataset_root != cpu.dataset_root  # its own scenes, not lmo_real's folder

@@ -2,6 +2,7 @@
 files as an uninterrupted run, byte for byte."""
 
 import hashlib
+import json
 import os
 import pathlib
 import signal
@@ -67,3 +68,43 @@ def test_killed_synthesis_and_labels_resume_to_the_same_files(tmp_path):
     _run(labels + ["--dataset-root", str(b)])
     skip = ("synthesis.json", "encodings.json")  # (absolute paths of the two roots)
     assert _digest(a / "train_pbr_codes", skip) == _digest(b / "train_pbr_codes", skip)
+
+
+def test_what_a_kill_leaves_between_flushes_is_redone(tmp_path, capfd):
+    """In process, the state a SIGKILL leaves between two flushes of the records: the last image's
+    files on disk (here cut in half) but not in scene_gt*.json, the dead writer's lock and its
+    temporary beside them. The same call takes the lock over, sweeps the temporary, redoes that
+    image, and the split equals an uninterrupted one byte for byte."""
+    import socket
+
+    from zebrajax import storage
+    from zebrajax.rendering import synthesis
+
+    cfg = synthesis.SynthConfig.from_defaults(
+        width=160, height=120, K=(150.0, 0.0, 80.0, 0.0, 150.0, 60.0, 0.0, 0.0, 1.0),
+        min_objects=2, max_objects=2, images_per_scene=8, demo=True, workers=1)
+    a, b = tmp_path / "a", tmp_path / "b"
+    synthesis.synthesize(cfg, str(a), 3, seed=5, progress=False)
+    synthesis.synthesize(cfg, str(b), 3, seed=5, progress=False)
+    scene = b / "train_pbr" / "000000"
+    for name in ("scene_gt", "scene_camera", "scene_gt_info"):
+        p = scene / f"{name}.json"
+        records = json.loads(p.read_text())
+        del records["2"]
+        p.write_text(json.dumps(records))
+    rgb = scene / "rgb" / "000002.jpg"
+    whole = rgb.read_bytes()
+    rgb.write_bytes(whole[: len(whole) // 2])
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True).stdout)
+    (b / storage.LOCK_FILE).write_text(json.dumps(
+        {"pid": dead, "host": socket.gethostname(), "command": "synthesize train_pbr"}))
+    host = socket.gethostname().replace(".", "_")
+    stale = scene / "rgb" / f".000002.jpg.{host}.{dead}.ab12{storage.TMP_SUFFIX}"
+    stale.write_bytes(b"half")
+    capfd.readouterr()
+    stats = synthesis.synthesize(cfg, str(b), 3, seed=5, progress=False)
+    assert f"taking over the lock of {b} left by pid {dead}" in capfd.readouterr().err
+    assert stats["skipped"] == 2  # images 0 and 1 are kept, image 2 is drawn again
+    assert not stale.exists() and rgb.read_bytes() == whole
+    assert _digest(a / "train_pbr") == _digest(b / "train_pbr")

@@ -83,3 +83,39 @@ def test_four_devices_equal_one(multi):
     assert one["loss"][0] != one["loss"][2]  # it trained
     if multi:
         assert np.asarray(one["hist"]).shape == (3, 3, 4)  # (steps, objects, bits)
+
+
+SHARD_SCRIPT = r"""
+import jax, numpy as np
+from zebrajax.training import sharding
+assert len(jax.devices()) == 4, jax.devices()
+mesh = sharding.make_mesh()
+batch = {"image": np.arange(8 * 2 * 3, dtype=np.float32).reshape(8, 2, 3),
+         "obj_id": np.arange(8, dtype=np.int32)}
+g = sharding.to_global(batch, mesh)
+for k, v in batch.items():
+    shards = sorted(g[k].addressable_shards, key=lambda s: s.index[0].start)
+    assert len(shards) == 4 and len({s.device for s in shards}) == 4
+    for i, s in enumerate(shards):  # device i holds rows 2i, 2i+1 of the global batch
+        np.testing.assert_array_equal(np.asarray(s.data), v[2 * i:2 * i + 2])
+    np.testing.assert_array_equal(np.asarray(g[k]), v)
+assert sharding.process_slice(8) == slice(0, 8)
+try:
+    sharding.check_batch_size(6, mesh)
+except ValueError as e:
+    print("REFUSED", e)
+sharding.check_batch_size(8, mesh)
+print("OK")
+"""
+
+
+def test_four_devices_split_a_batch_by_rows():
+    """The batch is split along its first axis, device i holding rows 2i and 2i+1 of 8, and a
+    batch that does not divide by the devices is refused by name (no training: seconds)."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "REFUSED batch size 6 is not divisible by the 4 devices" in proc.stdout
+    assert proc.stdout.strip().endswith("OK")
