@@ -179,3 +179,24 @@ def test_backgrounds_never_depend_on_what_is_installed(monkeypatch, tmp_path):
         photo.natural_images(str(tmp_path / "nope"))
     with pytest.raises(ValueError, match="no readable images"):
         photo.natural_images(str(tmp_path))
+
+
+def test_a_finished_split_starts_no_renderer_and_rewrites_nothing(synth, tmp_path, monkeypatch):
+    """Every training start calls synthesize on its splits: a finished one returns at once (no
+    renderer made, about 0.7 s each before) and leaves its records as they were."""
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(synth, out)
+    records = sorted((out / "train_pbr").rglob("scene_*.json"))
+    stamps = [p.stat().st_mtime_ns for p in records]
+
+    def no_renderer(*args):
+        raise AssertionError("a renderer was started for a finished split")
+
+    monkeypatch.setattr(synthesis, "_init_worker", no_renderer)
+    stats = synthesis.synthesize(CFG, str(out), 5, seed=3, progress=False)
+    assert stats == {"images": 5, "skipped": 5}
+    assert [p.stat().st_mtime_ns for p in records] == stamps
+    with pytest.raises(AssertionError, match="renderer was started"):  # (one image more: it is)
+        synthesis.synthesize(CFG, str(out), 6, seed=3, progress=False)

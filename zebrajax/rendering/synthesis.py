@@ -345,6 +345,8 @@ def _synthesize(cfg, out, images, split, seed, objects, backend, flush, progress
             tasks.append((index, seed, bop.scene_dir(out, split, scene_id), im_id, obj_ids,
                           diameters))
     stats = {"images": images, "skipped": images - len(tasks)}
+    if not tasks:  # a finished split: no renderer to start, no records to rewrite
+        return stats
 
     def flush_all():
         for scene_id, files in scenes.items():
