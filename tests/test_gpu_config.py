@@ -41,6 +41,6 @@ def test_the_gpu_recipe_is_the_paper_network_on_lmo_real_scenes():
     assert tuple(gpu.split_batch) == (32,) and gpu.optim.learning_rate == 2e-4
     assert gpu.loss.mask_loss == "bce" and gpu.synthetic.images == 20_000
     assert tuple(gpu.objects) == tuple(cpu.objects) == (1, 5, 6, 8, 9, 10, 11, 12)
-    differ = {k for k in gpu.synthetic.keys() if gpu.synthetic[k] != cpu.synthetic[k]}
+    differ = {k for k in gpu.synthetic if gpu.synthetic[k] != cpu.synthetic[k]}
     assert differ <= {"images", "test_images", "workers"}, differ
     assert gpu.dataset_root != cpu.dataset_root  # its own scenes, not lmo_real's folder

@@ -39,10 +39,13 @@ def sweep(arg=None):
 '''
 
 
-def _write_sweep(tmp_path, steps2=3, ckpt=3, name="tiny_sweep.py"):
+def _write_sweep(tmp_path, steps2=3, ckpt=3, name="tiny_sweep.py", one_point=False):
     path = tmp_path / name
-    path.write_text(SWEEP_FILE.format(ycbv=str(ROOT / "experiments" / "ycbv.py"), tiny=TINY,
-                                      root=str(tmp_path / "data"), steps2=steps2, ckpt=ckpt))
+    text = SWEEP_FILE.format(ycbv=str(ROOT / "experiments" / "ycbv.py"), tiny=TINY,
+                             root=str(tmp_path / "data"), steps2=steps2, ckpt=ckpt)
+    if one_point:  # radix-2 alone
+        text = "\n".join(l for l in text.splitlines() if '"radix-4"' not in l) + "\n"
+    path.write_text(text)
     return str(path)
 
 
@@ -85,19 +88,26 @@ def test_sweep_trains_points_evaluates_and_collects(tmp_path, capsys):
     for png in ("bits_used.png", "bit_errors.png", "points.png"):
         img = cv2.imread(str(wd / png))
         assert img is not None and img.shape[0] > 100 and img.std() > 0
-    # Re-running trains nothing and evaluates nothing again; a new solver only evaluates.
-    metrics = {n: _lines(wd / n / "obj_000001" / "metrics.jsonl") for n in ("radix-2", "radix-4")}
-    stamp = os.path.getmtime(wd / "radix-4" / "eval" / "magsac_bits4" / "results.json")
+
+
+@pytest.mark.slow
+def test_a_rerun_redoes_only_what_is_missing_or_unreadable(tmp_path, capsys):
+    """One point (the collection of two is the test above): a rerun trains and evaluates nothing
+    again, a new solver only evaluates, a results.json that a kill left truncated is redone with
+    a warning naming it (and a killed writer's temporary beside it swept), and a different sweep
+    in the same workdir is refused."""
+    cfg_path = _write_sweep(tmp_path, one_point=True)
+    wd = tmp_path / "sw"
+    assert sweep.main([cfg_path, "--workdir", str(wd)]) == 0
+    metrics = _lines(wd / "radix-2" / "obj_000001" / "metrics.jsonl")
+    stamp = os.path.getmtime(wd / "radix-2" / "eval" / "magsac_bits4" / "results.json")
     assert sweep.main([cfg_path, "--workdir", str(wd), "--solvers", "ransac_epnp,gc_ransac",
                        "--bits-used", "8"]) == 0
-    for n, lines in metrics.items():
-        assert _lines(wd / n / "obj_000001" / "metrics.jsonl") == lines
-    assert os.path.getmtime(wd / "radix-4" / "eval" / "magsac_bits4" / "results.json") == stamp
-    assert (wd / "radix-4" / "eval" / "gc_ransac_bits8" / "results.json").is_file()
+    assert _lines(wd / "radix-2" / "obj_000001" / "metrics.jsonl") == metrics
+    assert os.path.getmtime(wd / "radix-2" / "eval" / "magsac_bits4" / "results.json") == stamp
+    assert (wd / "radix-2" / "eval" / "gc_ransac_bits8" / "results.json").is_file()
     assert {r["solver"] for r in csv_rows(wd / "results.csv")} == {"ransac_epnp", "gc_ransac"}
-    # A results.json that a kill left truncated is redone with a warning naming it (not taken as
-    # done), and the temporary a killed writer left beside it is swept
-    victim = wd / "radix-4" / "eval" / "magsac_bits4" / "results.json"
+    victim = wd / "radix-2" / "eval" / "magsac_bits4" / "results.json"
     want = json.loads(victim.read_text())
     victim.write_text(victim.read_text()[:100])
     dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
@@ -114,9 +124,12 @@ def test_sweep_trains_points_evaluates_and_collects(tmp_path, capsys):
     for k in ("add_s_recall", "auc_add_s", "instances"):
         assert again[k] == pytest.approx(want["mean"][k]), k
     assert not stale.exists()
-    # A different sweep in the same workdir is refused.
-    other = _write_sweep(tmp_path, steps2=5, name="other.py")
-    assert sweep.main([other, "--workdir", str(wd)]) == 2
+    assert _lines(wd / "radix-2" / "obj_000001" / "metrics.jsonl") == metrics  # not retrained
+    # the same point with another step count: another sweep, refused
+    other = tmp_path / "other.py"
+    other.write_text(pathlib.Path(cfg_path).read_text().replace('"num_steps": 3', '"num_steps": 4'))
+    assert other.read_text() != pathlib.Path(cfg_path).read_text()
+    assert sweep.main([str(other), "--workdir", str(wd)]) == 2
 
 
 def csv_rows(path):
