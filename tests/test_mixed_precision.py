@@ -76,6 +76,7 @@ def test_a_config_saved_before_net_dtype_restores_into_it():
     assert config.restore(saved).net.dtype == "bfloat16"
 
 
+@pytest.mark.slow  # 12.7 s in the suite, 31 s in the fast loop's cold cache
 def test_bfloat16_train_steps_keep_float32_state_and_the_loss_falls():
     """The quick-start network in bfloat16, 12 Adam steps on one batch: every parameter, BatchNorm
     statistic, Adam moment, the EMA histogram and the loss stay float32, the loss stays finite
