@@ -125,9 +125,15 @@ def test_sigkill_and_resume_equals_uninterrupted(tmp_path, layout):
         deadline = time.time() + 120
         while time.time() < deadline and not (lock.is_file() and lock.read_text()):
             time.sleep(0.02)
-        t0 = time.perf_counter()
-        second = _run(tmp_path / "killed", data_root, steps, env, extra)
-        _, err2 = second.communicate(timeout=120)
+        # The victim waits (SIGSTOP, holding its lock) while the second command runs: its 40
+        # tiny steps take less than the second's start, and it must still be training after.
+        victim.send_signal(signal.SIGSTOP)
+        try:
+            t0 = time.perf_counter()
+            second = _run(tmp_path / "killed", data_root, steps, env, extra)
+            _, err2 = second.communicate(timeout=120)
+        finally:
+            victim.send_signal(signal.SIGCONT)
         err2 = err2.decode().strip()
         assert second.returncode == 1 and time.perf_counter() - t0 < 60, err2[-2000:]
         line = err2.splitlines()[-1]
