@@ -200,3 +200,35 @@ def test_a_finished_split_starts_no_renderer_and_rewrites_nothing(synth, tmp_pat
     assert [p.stat().st_mtime_ns for p in records] == stamps
     with pytest.raises(AssertionError, match="renderer was started"):  # (one image more: it is)
         synthesis.synthesize(CFG, str(out), 6, seed=3, progress=False)
+
+
+def test_the_recorded_photo_count_is_that_of_the_loaded_photos(tmp_path):
+    """synthesis.json's natural_backgrounds (photo.natural_count, no pixels kept) equals the
+    number of photos natural_images loads: an unreadable file in a folder is left out of both,
+    a large photo is counted once (it is only scaled)."""
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.png"), np.full((40, 60, 3), 90, np.uint8))
+    cv2.imwrite(str(folder / "b.jpg"), np.full((1200, 900, 3), 30, np.uint8))
+    (folder / "c.jpg").write_bytes(b"not a jpeg")
+    assert photo.natural_count(str(folder)) == len(photo.natural_images(str(folder))) == 2
+    assert photo.natural_count("") == len(photo.natural_images("")) == 0
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "x.png").write_bytes(b"not a png")
+    for f in (photo.natural_count, photo.natural_images):
+        with pytest.raises(ValueError, match=f"no readable images: {bad}"):
+            f(str(bad))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("source", ["skimage", "ufoai"])
+def test_the_recorded_count_of_the_named_sources(source):
+    """For the named sources natural_count takes the listing's length; every listed photo loads."""
+    from zebrajax.formats import photos
+
+    try:
+        n = photo.natural_count(source)
+    except (ImportError, FileNotFoundError) as e:
+        pytest.skip(f"{source} photos not installed here: {e}")
+    assert n == len(photo.natural_images(source)) == len(photos.photo_source(source)) > 0

@@ -73,22 +73,43 @@ def natural_images(background_dir: str) -> list[np.ndarray]:
     same data on every machine."""
     if not background_dir:
         return []
-    out = []
     source = photos.photo_source(background_dir)
     if background_dir == SKIMAGE_BACKGROUNDS:
         return list(source.items)  # small: kept as they are
-    for i in range(len(source)):
-        try:
-            img = source.read(i)
-        except ValueError:  # an unreadable file in a folder is skipped
-            continue
+    out = []
+    for img in _readable(source, background_dir):
         scale = NATURAL_MAX_SIDE / max(img.shape[:2])
         if scale < 1:  # textures are 128-256 px and backgrounds 640 x 480: bound the memory
             img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         out.append(np.ascontiguousarray(img))
-    if not out:
-        raise ValueError(f"--backgrounds folder has no readable images: {background_dir}")
     return out
+
+
+def natural_count(background_dir: str) -> int:
+    """``len(natural_images(background_dir))`` (what ``synthesis.json`` records), without keeping
+    or scaling the pixels: scikit-image's photos are arrays and the ufoai listing decodes each of
+    its photos to choose it, so only a folder's images are read here."""
+    if not background_dir:
+        return 0
+    source = photos.photo_source(background_dir)
+    if background_dir in (SKIMAGE_BACKGROUNDS, photos.UFOAI):
+        return len(source)
+    return sum(1 for _ in _readable(source, background_dir))
+
+
+def _readable(source: photos.Photos, background_dir: str):
+    """The photos of ``source`` that decode (an unreadable file in a folder is skipped); a
+    ValueError naming the folder where none does."""
+    n = 0
+    for i in range(len(source)):
+        try:
+            img = source.read(i)
+        except ValueError:
+            continue
+        n += 1
+        yield img
+    if not n:
+        raise ValueError(f"--backgrounds folder has no readable images: {background_dir}")
 
 
 NATURAL_MAX_SIDE = 800  # px: natural images are kept at most this large

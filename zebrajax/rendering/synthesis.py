@@ -314,7 +314,7 @@ def _synthesize(cfg, out, images, split, seed, objects, backend, flush, progress
         "height": cfg.height, "depth_scale": DEPTH_SCALE})
     diameters = {o: info[o].diameter for o in obj_ids}
     record = {"seed": seed, "images": images, "objects": obj_ids, "config": cfg.scene_record(),
-              "natural_backgrounds": len(photo.natural_images(cfg.backgrounds)),
+              "natural_backgrounds": photo.natural_count(cfg.backgrounds),
               "pixel_center": "opencv"}
     os.makedirs(os.path.join(out, split), exist_ok=True)
     rec_path = os.path.join(out, split, "synthesis.json")
