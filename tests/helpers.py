@@ -2,9 +2,13 @@
 
 import importlib.util
 import pathlib
+import socket
+import subprocess
+import sys
 
 import numpy as np
 
+from zebrajax import storage
 from zebrajax.rendering import labels as labels_lib
 from zebrajax.rendering import synthesis
 from zebrajax.surface import folder
@@ -41,3 +45,17 @@ def load_benchmark(name: str):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def dead_pid() -> int:
+    """The pid of a process that has exited (a writer killed before the test looks)."""
+    return int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True).stdout)
+
+
+def temporary_beside(target: pathlib.Path, pid: int, tag: str = "x1y2") -> pathlib.Path:
+    """The path of a temporary of ``target`` as process ``pid`` of this host names it
+    (``.{name}.{host}.{pid}.{random}.zjtmp``, spelled out here, not taken from storage)."""
+    host = socket.gethostname().replace(".", "_")
+    return target.parent / f".{target.name}.{host}.{pid}.{tag}{storage.TMP_SUFFIX}"
+

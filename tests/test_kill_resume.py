@@ -12,6 +12,8 @@ import time
 
 import pytest
 
+from tests import helpers
+
 from zebrajax.surface import folder
 
 N = 24
@@ -95,12 +97,10 @@ def test_what_a_kill_leaves_between_flushes_is_redone(tmp_path, capfd):
     rgb = scene / "rgb" / "000002.jpg"
     whole = rgb.read_bytes()
     rgb.write_bytes(whole[: len(whole) // 2])
-    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                              capture_output=True, text=True).stdout)
+    dead = helpers.dead_pid()
     (b / storage.LOCK_FILE).write_text(json.dumps(
         {"pid": dead, "host": socket.gethostname(), "command": "synthesize train_pbr"}))
-    host = socket.gethostname().replace(".", "_")
-    stale = scene / "rgb" / f".000002.jpg.{host}.{dead}.ab12{storage.TMP_SUFFIX}"
+    stale = helpers.temporary_beside(rgb, dead)
     stale.write_bytes(b"half")
     capfd.readouterr()
     stats = synthesis.synthesize(cfg, str(b), 3, seed=5, progress=False)

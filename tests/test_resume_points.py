@@ -5,12 +5,10 @@ dead writer's temporary swept first."""
 
 import json
 import pathlib
-import socket
-import subprocess
-import sys
 
 import pytest
 
+from tests import helpers
 from tests.helpers import load_benchmark
 from zebrajax import storage
 from zebrajax.evaluation import report
@@ -46,10 +44,7 @@ def test_a_point_left_unreadable_is_redone(tmp_path, monkeypatch, capsys, name):
     assert calls == [str(out)] and first["mean"]["add_s_recall"] == 0.25
     assert _point(mod, name, out) == first and len(calls) == 1  # finished: read, not redone
     (out / "results.json").write_text('{"mean": {"add_s_rec')  # what a kill mid-write leaves
-    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                              capture_output=True, text=True).stdout)
-    host = socket.gethostname().replace(".", "_")
-    stale = out / f".results.json.{host}.{dead}.q{storage.TMP_SUFFIX}"
+    stale = helpers.temporary_beside(out / "results.json", helpers.dead_pid(), "q")
     stale.write_text("{")
     capsys.readouterr()
     again = _point(mod, name, out)

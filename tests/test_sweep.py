@@ -5,7 +5,6 @@ import json
 import os
 import pathlib
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,10 +13,11 @@ import cv2
 import numpy as np
 import pytest
 
-from zebrajax import storage, sweep
+from zebrajax import sweep
 from zebrajax.evaluation import report
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+from tests import helpers  # noqa: E402
 from tests.test_train import TINY  # noqa: E402
 
 SWEEP_FILE = '''
@@ -110,10 +110,7 @@ def test_a_rerun_redoes_only_what_is_missing_or_unreadable(tmp_path, capsys):
     victim = wd / "radix-2" / "eval" / "magsac_bits4" / "results.json"
     want = json.loads(victim.read_text())
     victim.write_text(victim.read_text()[:100])
-    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                              capture_output=True, text=True).stdout)
-    host = socket.gethostname().replace(".", "_")
-    stale = victim.parent / f".results.json.{host}.{dead}.x1y2{storage.TMP_SUFFIX}"
+    stale = helpers.temporary_beside(victim, helpers.dead_pid())
     stale.write_text("half")
     capsys.readouterr()
     assert sweep.main([cfg_path, "--workdir", str(wd), "--solvers", "ransac_epnp,magsac",

@@ -17,7 +17,6 @@ import hashlib
 import os
 import pathlib
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -27,6 +26,8 @@ import numpy as np
 import pytest
 
 from zebrajax import storage
+from tests import helpers
+
 
 def fits(msg: str, *paths) -> bool:
     """One line of at most 160 characters, where each path counts as at most 60 (a user's
@@ -220,11 +221,6 @@ def test_a_checkpoint_that_does_not_fit_keeps_the_previous_and_the_rerun_resumes
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def _dead_pid() -> int:
-    return int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                              capture_output=True, text=True).stdout)
-
-
 def test_temporaries_are_unique_hidden_and_beside_the_target(tmp_path, monkeypatch):
     seen = []
     real = storage._write_file
@@ -266,10 +262,9 @@ def test_a_writer_killed_mid_write_leaves_the_old_file_and_its_temporary_is_swep
     assert len(left) == 1 and left[0].name.endswith(storage.TMP_SUFFIX)  # the half file
     assert storage.json.loads(target.read_text()) == {"old": True}  # whole, the old one
     # a live writer's temporary is kept, a dead one's removed
-    host = socket.gethostname().replace(".", "_")
-    live = target.parent / f".other.json.{host}.{os.getpid()}.abcd{storage.TMP_SUFFIX}"
+    live = helpers.temporary_beside(target.parent / "other.json", os.getpid(), "abcd")
     live.write_text("being written")
-    dead = target.parent / f".x.json.{host}.{_dead_pid()}.efgh{storage.TMP_SUFFIX}"
+    dead = helpers.temporary_beside(target.parent / "x.json", helpers.dead_pid(), "efgh")
     dead.write_text("left by a kill")
     removed = storage.sweep_temporaries(str(tmp_path))
     assert sorted(pathlib.Path(p).name for p in removed) == sorted([left[0].name, dead.name])
@@ -278,8 +273,7 @@ def test_a_writer_killed_mid_write_leaves_the_old_file_and_its_temporary_is_swep
 
 def test_taking_over_a_dead_holder_s_lock_sweeps_its_temporaries(tmp_path, capsys):
     p = _holder(tmp_path)
-    host = socket.gethostname().replace(".", "_")
-    half = tmp_path / "scene" / f".gt.json.{host}.{p.pid}.zz{storage.TMP_SUFFIX}"
+    half = helpers.temporary_beside(tmp_path / "scene" / "gt.json", p.pid, "zz")
     half.parent.mkdir()
     half.write_text("{")
     p.send_signal(signal.SIGKILL)
