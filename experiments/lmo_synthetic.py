@@ -5,7 +5,8 @@
     python -m zebrajax.evaluate experiments/lmo_synthetic.py --workdir runs/lmo_synthetic
     # the real LM-O test images with real detections (a copy of BOP's lmo, or the 10-image subset):
     python -m zebrajax.evaluate experiments/lmo_synthetic.py --workdir runs/lmo_synthetic \\
-        dataset_root=BOP/lmo --detections lmo-detections/maskrcnn_pbr_bop22_lmo-test_subset.json
+        dataset_root=BOP/lmo --detections lmo-detections/maskrcnn_pbr_bop22_lmo-test_subset.json \\
+        --out runs/lmo_synthetic/eval_real
 
 No BOP images are needed for training: scenes of all 8 LM-O objects (so they occlude each other)
 are synthesized from the meshes, and one network is trained for the driller (obj 8) at CPU size.

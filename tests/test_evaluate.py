@@ -2,6 +2,7 @@
 
 import json
 import pathlib
+import re
 import shutil
 
 import numpy as np
@@ -223,3 +224,29 @@ def test_roi_errors_mask_iou_and_bit_errors_in_closed_form():
     np.testing.assert_array_equal(e.wrong_bits, [0, 0, 0, 32])
     assert (e.pred[:2] == -1).all() and (e.pred[2:] == 4).all()
     np.testing.assert_array_equal(e.gt, gt_map)
+
+
+def test_an_evaluation_folder_of_another_dataset_is_refused(tmp_path):
+    """The recipes evaluate one workdir on real photos and on synthetic scenes, both test
+    splits: the second must not overwrite the first's results in the shared default folder, nor
+    take its ground-truth labels (keyed by scene and image ids) for its own."""
+    out = tmp_path / "run" / "eval_test"
+    out.mkdir(parents=True)
+    real, synth = tmp_path / "BOP" / "lmo", tmp_path / "lmo_real_data"
+    report.claim_out_dir(str(out), str(real), "test", str(tmp_path / "dets.json"))
+    assert json.loads((out / report.SOURCE).read_text()) == {
+        "dataset_root": str(real.resolve()), "split": "test",
+        "detections": str((tmp_path / "dets.json").resolve())}
+    report.claim_out_dir(str(out), str(real), "test", str(tmp_path / "dets.json"))  # again: fine
+    (out / "results.json").write_text('{"mean": "the real photos\' results"}')
+    for other in ((synth, "test", None), (real, "test", None), (real, "val", str(tmp_path / "d"))):
+        with pytest.raises(FileExistsError, match=r"eval_test holds the evaluation of .*--out"):
+            report.claim_out_dir(str(out), str(other[0]), other[1], other[2])
+    # through evaluate's job, before anything is read or written
+    cfg = config.load(str(ROOT / "experiments" / "quickstart.py"), [f"dataset_root={synth}"])
+    with pytest.raises(FileExistsError, match=re.escape(str(synth.resolve()))):
+        report.run(cfg, str(tmp_path / "run"), progress=False)
+    assert (out / "results.json").read_text() == '{"mean": "the real photos\' results"}'
+    assert sorted(p.name for p in out.iterdir()) == ["results.json", report.SOURCE]
+    assert evaluate.main([str(ROOT / "experiments" / "quickstart.py"), "--workdir", str(tmp_path / "run"),
+                          f"dataset_root={synth}"]) != 0

@@ -7,7 +7,9 @@ per image and object, as many as the object has instances there) or the ground-t
 ``bbox_visib``, poses from :mod:`zebrajax.predict`, matched greedily to the ground truth.  A missed
 or failed instance counts as an error of 10 m.
 
-Writes to ``{workdir}/eval_{split}/``: ``results.json`` (``mean`` with ``add_s_recall`` as a
+Writes to ``{workdir}/eval_{split}/`` (or ``out_dir``; a folder holding the evaluation of
+another dataset folder, split or detection file is refused: :func:`claim_out_dir`):
+``results.json`` (``mean`` with ``add_s_recall`` as a
 fraction, per object, the symmetric-object list used), ``results.csv``, the BOP results CSV
 ``zebrajax_{dataset}-{split}.csv`` (failed estimates left out; one time per image, the sum over
 its objects, as the BOP toolkit requires), timing per
@@ -62,6 +64,7 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     out_dir = out_dir or os.path.join(
         workdir, f"eval_{split}" + ("_labels" if codes_from_labels else ""))
     os.makedirs(out_dir, exist_ok=True)
+    claim_out_dir(out_dir, cfg.dataset_root, split, detections_path)
     dets, skipped = (detections.load_detections_checked(detections_path) if detections_path
                      else (None, []))
     chosen = targets_lib.load(targets, cfg.dataset_root, split)
@@ -180,6 +183,31 @@ def run(cfg, workdir: str, detections_path: str | None = None, solver: str | Non
     # results.json last: a resumed curve or sweep takes an evaluation with it as done
     storage.write_json(os.path.join(out_dir, "results.json"), result)
     return result
+
+
+SOURCE = "source.json"
+
+
+def claim_out_dir(out_dir: str, dataset_root: str, split: str,
+                  detections_path: str | None) -> None:
+    """Record in ``out_dir/source.json`` what is evaluated there (the dataset folder, split and
+    detection file), and refuse a folder that holds the evaluation of something else: its
+    results would be overwritten and its ground-truth labels (keyed by scene and image ids)
+    taken for this dataset's.  Another checkpoint of the same evaluation may rewrite it."""
+    source = {"dataset_root": os.path.abspath(dataset_root), "split": split,
+              "detections": os.path.abspath(detections_path) if detections_path else None}
+    path = os.path.join(out_dir, SOURCE)
+    if os.path.isfile(path):
+        old = bop.load_json(path)
+        if old != source:
+            def say(s):
+                return (f"{s.get('dataset_root')} split {s.get('split')}, detections "
+                        f"{s.get('detections') or 'none (ground-truth boxes)'}")
+            raise FileExistsError(
+                f"{out_dir} holds the evaluation of {say(old)}; this one is of {say(source)}. "
+                f"Give it its own folder (--out DIR), or delete {out_dir}")
+        return
+    storage.write_json(path, source, indent=2)
 
 
 def bop19_pooled(items: list, chosen: targets_lib.Targets, objects) -> dict:
