@@ -50,6 +50,10 @@ def get_config(arg=None):
     c.num_steps = 700
     c.checkpoint_every = 350
     s = c.synthetic
+    # and the synthesis they were measured with: before issue 44's camera exposure and photos
+    s.camera_exposure = False
+    s.backgrounds = ""
+    c.train_backgrounds, c.train_background_p = "", 0.0
     if arg == "no_props":
         s.distractors = s.occluders = 0
     elif arg == "no_camera":

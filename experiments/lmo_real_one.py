@@ -6,7 +6,8 @@
         synthetic.models=BOP/lmo/models
     # the real LM-O test images, with the BOP'22 default (CosyPose Mask R-CNN, pbr) detections:
     python -m zebrajax.evaluate experiments/lmo_real_one.py --workdir runs/lmo_real_one \\
-        dataset_root=BOP/lmo --detections maskrcnn_pbr_bop22_lmo-test.json
+        dataset_root=BOP/lmo --detections maskrcnn_pbr_bop22_lmo-test.json \\
+        --out runs/lmo_real_one/eval_real
     # the held-out synthetic scenes (the same synthesizer, another seed):
     python -m zebrajax.evaluate experiments/lmo_real_one.py --workdir runs/lmo_real_one
 
@@ -57,13 +58,7 @@ def get_config(arg=None):
     c.synthetic.max_objects = 8
     c.synthetic.images = 3000
     c.synthetic.test_images = 100
-    # issue 44 (chosen on lmo-real-val50): camera exposure and white balance on the lights, and
-    # Debian's ufoai-textures photos for the table, walls and distractors and, at p 0.5, for the
-    # background of the training crops
-    c.synthetic.camera_exposure = True
-    c.synthetic.backgrounds = "ufoai"
-    c.train_backgrounds = "ufoai"
-    c.train_background_p = 0.5
+    # issue 44's camera exposure and photos come with presets.table_top (chosen on this driller)
     c.num_steps = 12_000  # 44 min at 0.22 s/step on 2 cores (2026-12-24, issue 44)
     c.optim.warmup_steps = 200
     c.checkpoint_every = 1000

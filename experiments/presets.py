@@ -90,7 +90,10 @@ def study(name: str, arg):
 def table_top(c, models: str):
     """The synthesis that transfers to real photos (issue 15): table-top scenes of all the
     dataset's objects with distractors, occluders, random materials and camera effects, the
-    official colour augmentation at training time."""
+    official colour augmentation at training time; and issue 44's wins (chosen on lmo-real-val50
+    with lmo_real_one.py's driller arms): automatic exposure and white balance on the lights, and
+    Debian's ufoai-textures photos (``apt-get install ufoai-textures``) for the table, walls and
+    distractors and, at p 0.5, for the background of the training crops."""
     s = c.synthetic
     s.models = models
     s.views = "table"
@@ -103,5 +106,9 @@ def table_top(c, models: str):
     s.random_materials = True
     s.camera_effects = True
     s.workers = 2
+    s.camera_exposure = True
+    s.backgrounds = "ufoai"
+    c.train_backgrounds = "ufoai"
+    c.train_background_p = 0.5
     c.augment_color = True
     return c

@@ -20,10 +20,13 @@ def test_the_gpu_recipe_takes_a_step(tmp_path):
         "objects=1", "dataset=demo", "synthetic.images=3", "synthetic.test_images=0",
         "synthetic.width=320", "synthetic.height=240", "synthetic.workers=1", "num_workers=0",
         "input_size=64", "split_batch=2", "num_steps=1", "checkpoint_every=1", "log_every=1",
-        "backbone_weights="])  # (the real config downloads ImageNet weights)
+        "backbone_weights=",  # (the real config downloads ImageNet weights)
+        # scikit-image's photos stand in for the recipe's ufoai ones (an apt package, not pip)
+        "synthetic.backgrounds=skimage", "train_backgrounds=skimage"])
     assert cfg.net.base_width == 64 and tuple(cfg.net.blocks) == (3, 4, 6, 3)
     assert cfg.synthetic.views == "table" and cfg.synthetic.distractors > 0
-    assert cfg.synthetic.camera_effects and cfg.augment_color
+    assert cfg.synthetic.camera_effects and cfg.augment_color and cfg.synthetic.camera_exposure
+    assert cfg.train_background_p == 0.5
     out = loop.train_all(cfg, str(tmp_path / "run"), progress=False)
     assert out[1]["step"] == 1 and out[1]["loss"] > 0
     rec = json.loads((tmp_path / "data" / "train_pbr" / "synthesis.json").read_text())
